@@ -1,0 +1,23 @@
+//! The task registry: names to environments.
+
+use crate::env::{Env, EnvError};
+
+/// One registry entry, as `cemd-actor envs` lists it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EnvInfo {
+    pub name: &'static str,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub description: &'static str,
+}
+
+/// Builds an environment by registry name, or `mjcf:<path>` for a user's MJCF robot.
+pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
+    // Filled by the environment work: fast tasks, locomotion suite, and the MJCF loader.
+    Err(EnvError::UnknownEnv(name.to_string()))
+}
+
+/// Every registered task (the MJCF loader is not listed: it takes a path).
+pub fn registry() -> Vec<EnvInfo> {
+    Vec::new()
+}

@@ -1,0 +1,4 @@
+//! cemd actor: rapier3d environments and the rollout loop.
+
+pub mod env;
+pub mod envs;

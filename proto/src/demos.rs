@@ -1,0 +1,1 @@
+//! Demonstrations file format (NPZ). Owned by the reward-core work.

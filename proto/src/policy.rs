@@ -1,0 +1,1 @@
+//! Policy network: shape, safetensors encoding, forward pass. Owned by the learner-core work.

@@ -1,0 +1,1 @@
+//! cemd reward server: the EMD math.

@@ -1,5 +1,8 @@
 //! The task registry: names to environments.
 
+pub mod cartpole;
+pub mod locomotion;
+
 use crate::env::{Env, EnvError};
 
 /// One registry entry, as `cemd-actor envs` lists it.
@@ -13,11 +16,18 @@ pub struct EnvInfo {
 
 /// Builds an environment by registry name, or `mjcf:<path>` for a user's MJCF robot.
 pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
-    // Filled by the environment work: fast tasks, locomotion suite, and the MJCF loader.
+    if let Some(env) = cartpole::make(name) {
+        return Ok(env);
+    }
+    if let Some(env) = locomotion::make(name) {
+        return Ok(env);
+    }
     Err(EnvError::UnknownEnv(name.to_string()))
 }
 
 /// Every registered task (the MJCF loader is not listed: it takes a path).
 pub fn registry() -> Vec<EnvInfo> {
-    Vec::new()
+    let mut all = cartpole::registry();
+    all.extend(locomotion::registry());
+    all
 }

@@ -2,3 +2,6 @@
 
 pub mod env;
 pub mod envs;
+pub mod evaluate;
+pub mod physics;
+pub mod rollout;

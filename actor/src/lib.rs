@@ -2,6 +2,4 @@
 
 pub mod env;
 pub mod envs;
-pub mod evaluate;
 pub mod physics;
-pub mod rollout;

@@ -396,7 +396,13 @@ impl World {
             if handle == self.ground || !collider.is_enabled() {
                 continue;
             }
-            let pose = collider.position();
+            // From the parent body's pose, which is current even before the first step after
+            // a reset moved the bodies (collider poses only follow at the next step).
+            let pose = match (collider.parent(), collider.position_wrt_parent()) {
+                (Some(parent), Some(local)) => *self.physics.bodies[parent].position() * *local,
+                _ => *collider.position(),
+            };
+            let pose = &pose;
             let shape = collider.shape();
             let primitive = if let Some(capsule) = shape.as_capsule() {
                 Primitive::Capsule {

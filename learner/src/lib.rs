@@ -1,1 +1,45 @@
-//! cemd learner.
+//! cemd learner core: replay, TD3 with the CEMD loss terms on candle, policy export, checkpoints.
+//!
+//! - [`config`]: every hyperparameter ([`LearnerConfig`]) and the loss variants.
+//! - [`replay`]: the struct-of-arrays ring buffer with per-episode links and n-step targets.
+//! - [`loss`]: the CEMD critic loss (`L_g + lambda_ub L_gUB + lambda_lb L_LB`) and its gradient.
+//! - [`mlp`]: the actor / twin-critic MLPs with hand-written forward and backward passes.
+//! - [`kernels`]: fused CPU kernels (bias + activation, in-place Adam and Polyak updates).
+//! - [`learner`]: [`Learner`], one TD3 update at a time.
+//! - [`metrics`]: per-window averages ([`UpdateMetrics`]).
+//! - [`checkpoint`]: save / resume.
+//! - [`bench`]: the `cemd-learner bench` speed measurement.
+
+pub mod bench;
+pub mod checkpoint;
+pub mod config;
+pub mod kernels;
+pub mod learner;
+pub mod loss;
+pub mod metrics;
+pub mod mlp;
+pub mod replay;
+
+pub use config::{LearnerConfig, LossWeights, RewardSource, Variant};
+pub use learner::Learner;
+pub use metrics::UpdateMetrics;
+pub use replay::{ReplayBuffer, ReplayError, Transition};
+
+/// Everything the learner can refuse or fail at.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
+    #[error(transparent)]
+    Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Policy(#[from] cemd_proto::policy::PolicyError),
+    #[error("tensor computation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("shape mismatch: {0}")]
+    Shape(String),
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}

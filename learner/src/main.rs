@@ -1,1 +1,75 @@
-fn main() {}
+//! `cemd-learner`: the learner's command line.
+
+use anyhow::Context;
+use cemd_learner::bench::{self, BenchOptions};
+use cemd_learner::Variant;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cemd-learner", about = "cemd learner: TD3 with the CEMD losses on candle")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Measure full CEMD updates per second on random replay data.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Observation dimension.
+    #[arg(long = "obs", default_value_t = 15)]
+    obs_dim: usize,
+    /// Action dimension.
+    #[arg(long = "act", default_value_t = 3)]
+    act_dim: usize,
+    /// Compute threads (candle's matmul threads); sets RAYON_NUM_THREADS for this process.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Timed updates.
+    #[arg(long, default_value_t = 2000)]
+    updates: u64,
+    /// Untimed warm-up updates.
+    #[arg(long, default_value_t = 50)]
+    warmup: u64,
+    /// Loss variant.
+    #[arg(long, value_enum, default_value_t = Variant::Cemd4)]
+    variant: Variant,
+    /// Random transitions in replay.
+    #[arg(long, default_value_t = 100_000)]
+    replay: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn bench(args: &BenchArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
+    // Candle's CPU matmul and its rayon pool both read this variable; set it before any tensor work.
+    std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
+    let opts = BenchOptions {
+        obs_dim: args.obs_dim,
+        act_dim: args.act_dim,
+        updates: args.updates,
+        warmup: args.warmup,
+        variant: args.variant,
+        replay_size: args.replay,
+        seed: args.seed,
+    };
+    let report = bench::run(&opts).context("benchmark failed")?;
+    let variant = format!("{:?}", args.variant).to_lowercase();
+    println!(
+        "cemd-learner bench obs {} act {} threads {} variant {variant} batch 256: {} updates in {:.2} s, updates/s: {:.1}",
+        args.obs_dim, args.act_dim, args.threads, report.updates, report.seconds, report.updates_per_s
+    );
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
+    match Cli::parse().command {
+        Command::Bench(args) => bench(&args),
+    }
+}

@@ -1,1 +1,462 @@
-//! Policy network: shape, safetensors encoding, forward pass. Owned by the learner-core work.
+//! Policy network: shape, safetensors encoding, forward pass.
+//!
+//! The learner trains the actor with candle; actors run it with the pure-Rust forward pass below
+//! (no candle), from the safetensors bytes the learner broadcasts. The network is an MLP:
+//! ReLU hidden layers, then `tanh` scaled per dimension by `max_action` (TD3's actor).
+//!
+//! Encoding (format version [`POLICY_FORMAT_VERSION`]): one safetensors file with, for every layer
+//! `i` (0 = first), `layers.{i}.weight` of shape `[in, out]` (row-major, so `y = x W + b`) and
+//! `layers.{i}.bias` of shape `[out]`, plus `max_action` of shape `[act_dim]`, all f32. The header
+//! metadata holds `format = "cemd-policy"`, `format_version` and `policy_version` (the learner's
+//! broadcast counter).
+
+use std::collections::HashMap;
+
+use safetensors::tensor::{Dtype, TensorView};
+use safetensors::SafeTensors;
+use serde::{Deserialize, Serialize};
+
+/// The value of the `format` metadata key.
+pub const POLICY_FORMAT: &str = "cemd-policy";
+/// The encoding version this code writes and the only one it reads.
+pub const POLICY_FORMAT_VERSION: u32 = 1;
+
+/// Why policy bytes or a policy call were refused.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error("policy bytes are not valid safetensors: {0}")]
+    Safetensors(#[from] safetensors::SafeTensorError),
+    #[error("policy metadata key `{0}` is missing or malformed")]
+    BadMetadata(&'static str),
+    #[error("not a cemd policy: format is `{0}`, expected `{POLICY_FORMAT}`")]
+    WrongFormat(String),
+    #[error("policy format version {found} is not supported (this build reads version {expected})")]
+    WrongFormatVersion { found: u32, expected: u32 },
+    #[error("policy tensor `{0}` is missing")]
+    MissingTensor(String),
+    #[error("policy tensor `{name}` has dtype {found}, expected F32")]
+    WrongDtype { name: String, found: String },
+    #[error("policy tensor `{name}` has shape {found:?}, expected {expected}")]
+    WrongShape { name: String, found: Vec<usize>, expected: String },
+    #[error("policy tensor `{name}` holds a non-finite value")]
+    NonFinite { name: String },
+    #[error("policy spec is invalid: {0}")]
+    BadSpec(String),
+    #[error("{what} has length {found}, the policy expects {expected}")]
+    WrongLength { what: &'static str, found: usize, expected: usize },
+}
+
+/// The shape of a policy network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicySpec {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Hidden layer widths (TD3: `[256, 256]`).
+    pub hidden: Vec<usize>,
+    /// Per-dimension action bound: the output is `tanh(..) * max_action`.
+    pub max_action: Vec<f32>,
+}
+
+impl PolicySpec {
+    /// TD3's 256-256 actor with a unit action bound.
+    pub fn new(obs_dim: usize, act_dim: usize) -> Self {
+        Self { obs_dim, act_dim, hidden: vec![256, 256], max_action: vec![1.0; act_dim] }
+    }
+
+    /// `(in, out)` of every layer, first to last.
+    pub fn layer_dims(&self) -> Vec<(usize, usize)> {
+        let mut widths = vec![self.obs_dim];
+        widths.extend(&self.hidden);
+        widths.push(self.act_dim);
+        widths.windows(2).map(|w| (w[0], w[1])).collect()
+    }
+
+    /// Refuses empty dimensions and bad action bounds.
+    pub fn validate(&self) -> Result<(), PolicyError> {
+        if self.obs_dim == 0 || self.act_dim == 0 || self.hidden.contains(&0) {
+            return Err(PolicyError::BadSpec(format!(
+                "dimensions must be positive (obs {}, act {}, hidden {:?})",
+                self.obs_dim, self.act_dim, self.hidden
+            )));
+        }
+        if self.max_action.len() != self.act_dim {
+            return Err(PolicyError::BadSpec(format!(
+                "max_action has {} entries for act_dim {}",
+                self.max_action.len(),
+                self.act_dim
+            )));
+        }
+        if self.max_action.iter().any(|m| !m.is_finite() || *m <= 0.0) {
+            return Err(PolicyError::BadSpec(format!(
+                "max_action must be finite and positive, got {:?}",
+                self.max_action
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// One dense layer, `y = x W + b` with `W` row-major `[in, out]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseLayer {
+    pub in_dim: usize,
+    pub out_dim: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl DenseLayer {
+    /// `out = x W + b`.
+    fn forward(&self, x: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(&self.bias);
+        for (xi, row) in x.iter().zip(self.weight.chunks_exact(self.out_dim)) {
+            for (o, w) in out.iter_mut().zip(row) {
+                *o += xi * w;
+            }
+        }
+    }
+}
+
+/// A policy network with its weights: what the learner broadcasts and the actors run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyNet {
+    spec: PolicySpec,
+    layers: Vec<DenseLayer>,
+}
+
+impl PolicyNet {
+    /// Builds a network from per-layer `(weight [in*out], bias [out])`, checking every shape and value.
+    pub fn from_layers(spec: PolicySpec, layers: Vec<(Vec<f32>, Vec<f32>)>) -> Result<Self, PolicyError> {
+        spec.validate()?;
+        let dims = spec.layer_dims();
+        if layers.len() != dims.len() {
+            return Err(PolicyError::BadSpec(format!(
+                "{} layers given, the spec has {}",
+                layers.len(),
+                dims.len()
+            )));
+        }
+        let mut checked = Vec::with_capacity(dims.len());
+        for (i, ((weight, bias), (in_dim, out_dim))) in layers.into_iter().zip(dims).enumerate() {
+            let wname = format!("layers.{i}.weight");
+            let bname = format!("layers.{i}.bias");
+            if weight.len() != in_dim * out_dim {
+                return Err(PolicyError::WrongShape {
+                    name: wname,
+                    found: vec![weight.len()],
+                    expected: format!("{in_dim} x {out_dim} values"),
+                });
+            }
+            if bias.len() != out_dim {
+                return Err(PolicyError::WrongShape {
+                    name: bname,
+                    found: vec![bias.len()],
+                    expected: format!("[{out_dim}]"),
+                });
+            }
+            check_finite(&wname, &weight)?;
+            check_finite(&bname, &bias)?;
+            checked.push(DenseLayer { in_dim, out_dim, weight, bias });
+        }
+        Ok(Self { spec, layers: checked })
+    }
+
+    pub fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    pub fn layers(&self) -> &[DenseLayer] {
+        &self.layers
+    }
+
+    /// The deterministic action for `obs`: ReLU hidden layers, `tanh` output times `max_action`.
+    pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), PolicyError> {
+        let spec = &self.spec;
+        if obs.len() != spec.obs_dim {
+            return Err(PolicyError::WrongLength {
+                what: "observation",
+                found: obs.len(),
+                expected: spec.obs_dim,
+            });
+        }
+        if out.len() != spec.act_dim {
+            return Err(PolicyError::WrongLength {
+                what: "action buffer",
+                found: out.len(),
+                expected: spec.act_dim,
+            });
+        }
+        let (last, hidden) = self.layers.split_last().expect("a validated spec has at least one layer");
+        let mut x = obs.to_vec();
+        for layer in hidden {
+            let mut h = vec![0.0; layer.out_dim];
+            layer.forward(&x, &mut h);
+            h.iter_mut().for_each(|v| *v = v.max(0.0));
+            x = h;
+        }
+        last.forward(&x, out);
+        for (o, m) in out.iter_mut().zip(&spec.max_action) {
+            *o = o.tanh() * m;
+        }
+        Ok(())
+    }
+
+    /// Encodes the network and its broadcast `version` as safetensors bytes.
+    pub fn to_safetensors(&self, version: u64) -> Vec<u8> {
+        let f32_bytes = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (i, layer) in self.layers.iter().enumerate() {
+            owned.push((
+                format!("layers.{i}.weight"),
+                vec![layer.in_dim, layer.out_dim],
+                f32_bytes(&layer.weight),
+            ));
+            owned.push((format!("layers.{i}.bias"), vec![layer.out_dim], f32_bytes(&layer.bias)));
+        }
+        owned.push(("max_action".into(), vec![self.spec.act_dim], f32_bytes(&self.spec.max_action)));
+        let views: Vec<(String, TensorView<'_>)> = owned
+            .iter()
+            .map(|(name, shape, data)| {
+                let view = TensorView::new(Dtype::F32, shape.clone(), data)
+                    .expect("shape and byte length agree by construction");
+                (name.clone(), view)
+            })
+            .collect();
+        let metadata = HashMap::from([
+            ("format".to_string(), POLICY_FORMAT.to_string()),
+            ("format_version".to_string(), POLICY_FORMAT_VERSION.to_string()),
+            ("policy_version".to_string(), version.to_string()),
+        ]);
+        safetensors::serialize(views, Some(metadata)).expect("serialising in-memory f32 tensors cannot fail")
+    }
+
+    /// Decodes bytes written by [`PolicyNet::to_safetensors`], returning the network and its version.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<(Self, u64), PolicyError> {
+        let (_, header) = SafeTensors::read_metadata(bytes)?;
+        let meta = header.metadata().as_ref().ok_or(PolicyError::BadMetadata("format"))?;
+        let format = meta.get("format").ok_or(PolicyError::BadMetadata("format"))?;
+        if format != POLICY_FORMAT {
+            return Err(PolicyError::WrongFormat(format.clone()));
+        }
+        let format_version: u32 = meta
+            .get("format_version")
+            .and_then(|v| v.parse().ok())
+            .ok_or(PolicyError::BadMetadata("format_version"))?;
+        if format_version != POLICY_FORMAT_VERSION {
+            return Err(PolicyError::WrongFormatVersion {
+                found: format_version,
+                expected: POLICY_FORMAT_VERSION,
+            });
+        }
+        let version: u64 = meta
+            .get("policy_version")
+            .and_then(|v| v.parse().ok())
+            .ok_or(PolicyError::BadMetadata("policy_version"))?;
+
+        let tensors = SafeTensors::deserialize(bytes)?;
+        let max_action = read_f32(&tensors, "max_action", 1)?;
+        let act_dim = max_action.1[0];
+        // The layer count is the number of `layers.{i}.weight` tensors present.
+        let n_layers = (0..).take_while(|i| tensors.tensor(&format!("layers.{i}.weight")).is_ok()).count();
+        if n_layers == 0 {
+            return Err(PolicyError::MissingTensor("layers.0.weight".into()));
+        }
+        let mut layers = Vec::with_capacity(n_layers);
+        let mut widths = Vec::with_capacity(n_layers + 1);
+        for i in 0..n_layers {
+            let (weight, shape) = read_f32(&tensors, &format!("layers.{i}.weight"), 2)?;
+            let (in_dim, out_dim) = (shape[0], shape[1]);
+            if let Some(&prev_out) = widths.last() {
+                if prev_out != in_dim {
+                    return Err(PolicyError::WrongShape {
+                        name: format!("layers.{i}.weight"),
+                        found: shape,
+                        expected: format!("[{prev_out}, _] (the previous layer's output width)"),
+                    });
+                }
+            } else {
+                widths.push(in_dim);
+            }
+            widths.push(out_dim);
+            let (bias, _) = read_f32(&tensors, &format!("layers.{i}.bias"), 1)?;
+            layers.push((weight, bias));
+        }
+        if *widths.last().unwrap_or(&0) != act_dim {
+            return Err(PolicyError::WrongShape {
+                name: "max_action".into(),
+                found: vec![act_dim],
+                expected: format!("[{}] (the last layer's output width)", widths.last().unwrap_or(&0)),
+            });
+        }
+        let spec = PolicySpec {
+            obs_dim: widths[0],
+            act_dim,
+            hidden: widths[1..widths.len() - 1].to_vec(),
+            max_action: max_action.0,
+        };
+        Ok((Self::from_layers(spec, layers)?, version))
+    }
+}
+
+fn check_finite(name: &str, values: &[f32]) -> Result<(), PolicyError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(PolicyError::NonFinite { name: name.to_string() })
+    }
+}
+
+/// Reads an f32 tensor of the given rank, returning its values and shape.
+fn read_f32(
+    tensors: &SafeTensors<'_>,
+    name: &str,
+    rank: usize,
+) -> Result<(Vec<f32>, Vec<usize>), PolicyError> {
+    let view = tensors.tensor(name).map_err(|_| PolicyError::MissingTensor(name.to_string()))?;
+    if view.dtype() != Dtype::F32 {
+        return Err(PolicyError::WrongDtype { name: name.to_string(), found: format!("{:?}", view.dtype()) });
+    }
+    let shape = view.shape().to_vec();
+    if shape.len() != rank || shape.contains(&0) {
+        return Err(PolicyError::WrongShape {
+            name: name.to_string(),
+            found: shape,
+            expected: format!("a non-empty rank-{rank} tensor"),
+        });
+    }
+    let values: Vec<f32> =
+        view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    check_finite(name, &values)?;
+    Ok((values, shape))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic network (no RNG dependency in proto: a fixed arithmetic pattern).
+    fn small_net() -> PolicyNet {
+        let spec = PolicySpec { obs_dim: 3, act_dim: 2, hidden: vec![4, 5], max_action: vec![1.0, 2.5] };
+        let layers = spec
+            .layer_dims()
+            .iter()
+            .enumerate()
+            .map(|(l, &(i, o))| {
+                let w = (0..i * o).map(|k| ((k * 7 + l * 3) % 11) as f32 / 11.0 - 0.45).collect();
+                let b = (0..o).map(|k| ((k + l) % 3) as f32 * 0.1 - 0.1).collect();
+                (w, b)
+            })
+            .collect();
+        PolicyNet::from_layers(spec, layers).unwrap()
+    }
+
+    #[test]
+    fn roundtrip_keeps_weights_and_version() {
+        let net = small_net();
+        let bytes = net.to_safetensors(42);
+        let (back, version) = PolicyNet::from_safetensors(&bytes).unwrap();
+        assert_eq!(version, 42);
+        assert_eq!(back, net);
+    }
+
+    #[test]
+    fn act_matches_a_hand_computation() {
+        let net = small_net();
+        let obs = [0.3, -1.2, 0.7];
+        let mut x = obs.to_vec();
+        for (li, layer) in net.layers().iter().enumerate() {
+            let mut y = layer.bias.clone();
+            for (j, yj) in y.iter_mut().enumerate() {
+                for (i, xi) in x.iter().enumerate() {
+                    *yj += xi * layer.weight[i * layer.out_dim + j];
+                }
+            }
+            if li + 1 < net.layers().len() {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            x = y;
+        }
+        let expected: Vec<f32> = x.iter().zip(&net.spec().max_action).map(|(v, m)| v.tanh() * m).collect();
+        let mut out = [0.0; 2];
+        net.act(&obs, &mut out).unwrap();
+        for (o, e) in out.iter().zip(&expected) {
+            assert!((o - e).abs() < 1e-6, "{out:?} vs {expected:?}");
+        }
+        assert!(out[1].abs() <= 2.5);
+        assert!(matches!(net.act(&[0.0; 2], &mut out), Err(PolicyError::WrongLength { .. })));
+    }
+
+    /// Re-encodes `net` with one tensor replaced (or removed when `data` is None).
+    fn tampered(
+        net: &PolicyNet,
+        name: &str,
+        data: Option<(Vec<usize>, Vec<f32>)>,
+        meta: &[(&str, &str)],
+    ) -> Vec<u8> {
+        let bytes = net.to_safetensors(1);
+        let st = SafeTensors::deserialize(&bytes).unwrap();
+        let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (n, v) in st.tensors() {
+            if n == name {
+                continue;
+            }
+            owned.push((n, v.shape().to_vec(), v.data().to_vec()));
+        }
+        if let Some((shape, values)) = data {
+            owned.push((name.into(), shape, values.iter().flat_map(|x| x.to_le_bytes()).collect()));
+        }
+        let views: Vec<_> = owned
+            .iter()
+            .map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap()))
+            .collect();
+        let mut metadata = HashMap::from([
+            ("format".to_string(), POLICY_FORMAT.to_string()),
+            ("format_version".to_string(), POLICY_FORMAT_VERSION.to_string()),
+            ("policy_version".to_string(), "1".to_string()),
+        ]);
+        for (k, v) in meta {
+            metadata.insert(k.to_string(), v.to_string());
+        }
+        safetensors::serialize(views, Some(metadata)).unwrap()
+    }
+
+    #[test]
+    fn refuses_bad_bytes_with_typed_errors() {
+        let net = small_net();
+        let err = |b: Vec<u8>| PolicyNet::from_safetensors(&b).unwrap_err();
+        assert!(matches!(err(b"garbage".to_vec()), PolicyError::Safetensors(_)));
+        assert!(
+            matches!(err(tampered(&net, "layers.1.bias", None, &[])), PolicyError::MissingTensor(n) if n == "layers.1.bias")
+        );
+        assert!(matches!(
+            err(tampered(&net, "layers.1.bias", Some((vec![4], vec![0.0; 4])), &[])),
+            PolicyError::WrongShape { .. }
+        ));
+        assert!(matches!(
+            err(tampered(&net, "layers.1.weight", Some((vec![3, 5], vec![0.0; 15])), &[])),
+            PolicyError::WrongShape { .. }
+        ));
+        let mut nan = net.layers()[0].bias.clone();
+        nan[1] = f32::NAN;
+        assert!(matches!(
+            err(tampered(&net, "layers.0.bias", Some((vec![4], nan)), &[])),
+            PolicyError::NonFinite { .. }
+        ));
+        assert!(matches!(
+            err(tampered(&net, "max_action", Some((vec![3], vec![1.0; 3])), &[])),
+            PolicyError::WrongShape { .. }
+        ));
+        assert!(matches!(
+            err(tampered(&net, "x", None, &[("format_version", "2")])),
+            PolicyError::WrongFormatVersion { found: 2, expected: 1 }
+        ));
+        assert!(matches!(
+            err(tampered(&net, "x", None, &[("format", "other")])),
+            PolicyError::WrongFormat(_)
+        ));
+        assert!(matches!(
+            err(tampered(&net, "x", None, &[("policy_version", "abc")])),
+            PolicyError::BadMetadata("policy_version")
+        ));
+    }
+}

@@ -1,0 +1,159 @@
+//! Checkpoints: a directory with `networks.safetensors` (online and target networks, Adam moments) and
+//! `state.json` (format version, config, dimensions, step counters, RNG state). A resumed learner makes
+//! exactly the updates the uninterrupted one would have made, given the same replay contents.
+//!
+//! The replay buffer is not part of the checkpoint (it is large and refilled by the actors); neither are
+//! the expert demonstrations of the BC metric (set them again after loading).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::LearnerConfig;
+use crate::learner::Learner;
+use crate::mlp::MlpGroup;
+use crate::LearnerError;
+
+const CHECKPOINT_FORMAT_VERSION: u32 = 1;
+const NETWORKS_FILE: &str = "networks.safetensors";
+const STATE_FILE: &str = "state.json";
+
+#[derive(Serialize, Deserialize)]
+struct CheckpointState {
+    format_version: u32,
+    config: LearnerConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    num_updates: u64,
+    actor_adam_step: u64,
+    critic_adam_step: u64,
+    rng: ChaCha8Rng,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> LearnerError + '_ {
+    move |source| LearnerError::Io { path: path.display().to_string(), source }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so a crash never leaves a torn file.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnerError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+impl Learner {
+    /// Saves everything a resume needs into `dir` (created if absent).
+    pub fn save_checkpoint(&self, dir: &Path) -> Result<(), LearnerError> {
+        std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+        let mut tensors: HashMap<String, Tensor> = HashMap::new();
+        for (prefix, net) in [
+            ("actor", &self.actor),
+            ("actor_target", &self.actor_target),
+            ("critic", &self.critic),
+            ("critic_target", &self.critic_target),
+        ] {
+            for (name, t) in net.named_params() {
+                tensors.insert(format!("{prefix}.{name}"), t.clone());
+            }
+        }
+        for (prefix, opt, net) in
+            [("actor", &self.actor_opt, &self.actor), ("critic", &self.critic_opt, &self.critic)]
+        {
+            for (((name, p), m), v) in net.named_params().iter().zip(&opt.m).zip(&opt.v) {
+                tensors.insert(
+                    format!("adam.{prefix}.m.{name}"),
+                    Tensor::from_slice(m, p.shape(), &Device::Cpu)?,
+                );
+                tensors.insert(
+                    format!("adam.{prefix}.v.{name}"),
+                    Tensor::from_slice(v, p.shape(), &Device::Cpu)?,
+                );
+            }
+        }
+        let tmp = dir.join(format!("{NETWORKS_FILE}.tmp"));
+        candle_core::safetensors::save(&tensors, &tmp)?;
+        std::fs::rename(&tmp, dir.join(NETWORKS_FILE)).map_err(io_err(dir))?;
+
+        let state = CheckpointState {
+            format_version: CHECKPOINT_FORMAT_VERSION,
+            config: self.cfg.clone(),
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            num_updates: self.num_updates,
+            actor_adam_step: self.actor_opt.step,
+            critic_adam_step: self.critic_opt.step,
+            rng: self.rng.clone(),
+        };
+        let json = serde_json::to_vec_pretty(&state).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
+        write_atomic(&dir.join(STATE_FILE), &json)
+    }
+
+    /// Restores a learner saved by [`Learner::save_checkpoint`].
+    pub fn load_checkpoint(dir: &Path) -> Result<Self, LearnerError> {
+        let state_path = dir.join(STATE_FILE);
+        let text = std::fs::read(&state_path).map_err(io_err(&state_path))?;
+        let state: CheckpointState = serde_json::from_slice(&text)
+            .map_err(|e| LearnerError::Checkpoint(format!("{}: {e}", state_path.display())))?;
+        if state.format_version != CHECKPOINT_FORMAT_VERSION {
+            return Err(LearnerError::Checkpoint(format!(
+                "checkpoint format version {} is not supported (expected {CHECKPOINT_FORMAT_VERSION})",
+                state.format_version
+            )));
+        }
+        let mut learner = Learner::new(&state.config, state.obs_dim, state.act_dim)?;
+        let nets_path = dir.join(NETWORKS_FILE);
+        let bytes = std::fs::read(&nets_path).map_err(io_err(&nets_path))?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+        let get = |name: &str, like: &Tensor| -> Result<Tensor, LearnerError> {
+            let t = tensors.get(name).ok_or_else(|| {
+                LearnerError::Checkpoint(format!("{}: tensor `{name}` is missing", nets_path.display()))
+            })?;
+            if t.shape() != like.shape() || t.dtype() != like.dtype() {
+                return Err(LearnerError::Checkpoint(format!(
+                    "{}: tensor `{name}` is {:?} {:?}, expected {:?} {:?}",
+                    nets_path.display(),
+                    t.dtype(),
+                    t.shape(),
+                    like.dtype(),
+                    like.shape()
+                )));
+            }
+            let values = t.flatten_all()?.to_vec1::<f32>()?;
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(LearnerError::Checkpoint(format!(
+                    "{}: tensor `{name}` is not finite",
+                    nets_path.display()
+                )));
+            }
+            Ok(t.copy()?)
+        };
+        let restore = |prefix: &str, net: &mut MlpGroup| -> Result<(), LearnerError> {
+            for (l, layer) in net.layers.iter_mut().enumerate() {
+                layer.weight = get(&format!("{prefix}.layers.{l}.weight"), &layer.weight)?;
+                layer.bias = get(&format!("{prefix}.layers.{l}.bias"), &layer.bias)?;
+            }
+            Ok(())
+        };
+        restore("actor", &mut learner.actor)?;
+        restore("actor_target", &mut learner.actor_target)?;
+        restore("critic", &mut learner.critic)?;
+        restore("critic_target", &mut learner.critic_target)?;
+        for (prefix, opt, net) in [
+            ("actor", &mut learner.actor_opt, &learner.actor),
+            ("critic", &mut learner.critic_opt, &learner.critic),
+        ] {
+            for (((name, p), m), v) in net.named_params().iter().zip(opt.m.iter_mut()).zip(opt.v.iter_mut()) {
+                *m = get(&format!("adam.{prefix}.m.{name}"), p)?.flatten_all()?.to_vec1::<f32>()?;
+                *v = get(&format!("adam.{prefix}.v.{name}"), p)?.flatten_all()?.to_vec1::<f32>()?;
+            }
+        }
+        learner.actor_opt.step = state.actor_adam_step;
+        learner.critic_opt.step = state.critic_adam_step;
+        learner.num_updates = state.num_updates;
+        learner.rng = state.rng;
+        Ok(learner)
+    }
+}

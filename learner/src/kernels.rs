@@ -1,0 +1,209 @@
+//! Fused CPU kernels as candle custom ops: bias + activation, activation gradients, and the in-place
+//! optimiser updates (Adam, Polyak averaging).
+//!
+//! Candle's generic element-wise ops walk strided layouts and allocate once per op; a TD3 update runs
+//! dozens of them, so the few that matter are written here once, over contiguous f32 slices.
+
+use std::cell::RefCell;
+
+use candle_core::{CpuStorage, CustomOp2, InplaceOp2, Layout, Shape, Tensor};
+
+/// The contiguous f32 values of a tensor operand.
+fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: operand must be contiguous")))?;
+    Ok(&storage.as_slice::<f32>()?[start..end])
+}
+
+fn f32_slice_mut<'a>(
+    storage: &'a mut CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> candle_core::Result<&'a mut [f32]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: operand must be contiguous")))?;
+    match storage {
+        CpuStorage::F32(v) => Ok(&mut v[start..end]),
+        _ => Err(candle_core::Error::Msg(format!("{op}: expected f32 storage"))),
+    }
+}
+
+/// The activation that follows a dense layer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Activation {
+    Relu,
+    Identity,
+    /// `tanh(z) * scale`: TD3's bounded action head.
+    TanhScale(f32),
+}
+
+/// `act(z + b)` where `z` is `[G, N, out]` and `b` is `[G, 1, out]` (one bias row per group).
+pub struct BiasAct(pub Activation);
+
+impl CustomOp2 for BiasAct {
+    fn name(&self) -> &'static str {
+        "bias-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let z = f32_slice(s1, l1, "bias-act")?;
+        let b = f32_slice(s2, l2, "bias-act")?;
+        let width = *l1.dims().last().unwrap_or(&1);
+        let groups = b.len() / width.max(1);
+        if groups == 0 || b.len() != groups * width || z.len() % b.len() != 0 {
+            return Err(candle_core::Error::Msg(format!(
+                "bias-act: bias {:?} does not fit {:?}",
+                l2.dims(),
+                l1.dims()
+            )));
+        }
+        let per_group = z.len() / groups;
+        let mut out = vec![0f32; z.len()];
+        for ((zg, og), bg) in
+            z.chunks_exact(per_group).zip(out.chunks_exact_mut(per_group)).zip(b.chunks_exact(width))
+        {
+            for (zr, or) in zg.chunks_exact(width).zip(og.chunks_exact_mut(width)) {
+                match self.0 {
+                    Activation::Relu => {
+                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
+                            *o = (z + b).max(0.0);
+                        }
+                    }
+                    Activation::Identity => {
+                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
+                            *o = z + b;
+                        }
+                    }
+                    Activation::TanhScale(s) => {
+                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
+                            *o = (z + b).tanh() * s;
+                        }
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// The gradient through an activation, from its output `y`: `dz = dy * act'(y)`.
+pub struct ActGrad(pub Activation);
+
+impl CustomOp2 for ActGrad {
+    fn name(&self) -> &'static str {
+        "act-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let dy = f32_slice(s1, l1, "act-grad")?;
+        let y = f32_slice(s2, l2, "act-grad")?;
+        if dy.len() != y.len() {
+            return Err(candle_core::Error::Msg("act-grad: operand sizes differ".into()));
+        }
+        let out: Vec<f32> = match self.0 {
+            Activation::Relu => dy.iter().zip(y).map(|(d, y)| if *y > 0.0 { *d } else { 0.0 }).collect(),
+            Activation::Identity => dy.to_vec(),
+            // y = s tanh(z)  =>  dy/dz = s (1 - tanh^2) = s - y^2 / s.
+            Activation::TanhScale(s) => dy.iter().zip(y).map(|(d, y)| d * (s - y * y / s)).collect(),
+        };
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// Adam hyperparameters (PyTorch's formula, no weight decay).
+#[derive(Debug, Clone, Copy)]
+pub struct AdamHyper {
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+}
+
+/// One Adam step on a parameter tensor, in place; the moments are plain buffers of the same length.
+pub struct AdamStep<'a> {
+    pub hyper: AdamHyper,
+    /// The step number after this update (1 for the first), for bias correction.
+    pub t: u64,
+    pub m: RefCell<&'a mut [f32]>,
+    pub v: RefCell<&'a mut [f32]>,
+}
+
+impl InplaceOp2 for AdamStep<'_> {
+    fn name(&self) -> &'static str {
+        "adam-step"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<()> {
+        let p = f32_slice_mut(s1, l1, "adam-step")?;
+        let g = f32_slice(s2, l2, "adam-step")?;
+        let mut m = self.m.borrow_mut();
+        let mut v = self.v.borrow_mut();
+        if p.len() != g.len() || m.len() != p.len() || v.len() != p.len() {
+            return Err(candle_core::Error::Msg(
+                "adam-step: parameter, gradient and moments differ in size".into(),
+            ));
+        }
+        let AdamHyper { lr, beta1, beta2, eps } = self.hyper;
+        let t = self.t as i32;
+        let step_size = lr / (1.0 - beta1.powi(t));
+        let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
+        for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = beta1 * *m + (1.0 - beta1) * g;
+            *v = beta2 * *v + (1.0 - beta2) * g * g;
+            *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
+        }
+        Ok(())
+    }
+}
+
+/// Polyak averaging in place: `target <- target + tau (online - target)`.
+pub struct Polyak(pub f32);
+
+impl InplaceOp2 for Polyak {
+    fn name(&self) -> &'static str {
+        "polyak"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<()> {
+        let target = f32_slice_mut(s1, l1, "polyak")?;
+        let online = f32_slice(s2, l2, "polyak")?;
+        if target.len() != online.len() {
+            return Err(candle_core::Error::Msg("polyak: target and online sizes differ".into()));
+        }
+        for (t, o) in target.iter_mut().zip(online) {
+            *t += self.0 * (o - *t);
+        }
+        Ok(())
+    }
+}
+
+/// Reads a tensor's values (any layout) into a host vector.
+pub fn to_host(t: &Tensor) -> candle_core::Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}

@@ -1,0 +1,269 @@
+//! Behaviour of the learner through its public API: variants, checkpoints, metrics, learning.
+
+use cemd_learner::bench::random_replay;
+use cemd_learner::{Learner, LearnerConfig, ReplayBuffer, RewardSource, Transition, Variant};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Small networks so the tests stay fast; the code paths are those of the 256-256 default.
+fn small_config(variant: Variant, seed: u64) -> LearnerConfig {
+    LearnerConfig {
+        seed,
+        variant,
+        batch_size: 32,
+        actor_hidden: vec![32, 32],
+        critic_hidden: vec![32, 32],
+        replay_capacity: 10_000,
+        ..LearnerConfig::default()
+    }
+}
+
+/// A random replay whose env reward equals r_g, so `cemd1` and `env` see the same TD reward.
+fn replay_with_env_equal_to_rg() -> ReplayBuffer {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let mut replay = ReplayBuffer::new(2000, 4, 2);
+    for i in 0..2000u32 {
+        let obs: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let next: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let r_g = rng.random_range(0.0..5.0);
+        replay
+            .push(Transition {
+                actor: i % 3,
+                episode: u64::from(i / 300),
+                step: (i / 3) % 100,
+                obs: &obs,
+                action: &[rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)],
+                next_obs: &next,
+                r_g,
+                r_ub: r_g + 1.0,
+                env_reward: r_g,
+                terminal: i % 97 == 0,
+            })
+            .unwrap();
+    }
+    replay
+}
+
+#[test]
+fn cemd1_equals_plain_td3_on_r_g() {
+    let replay = replay_with_env_equal_to_rg();
+    let mut cemd1 = Learner::new(&small_config(Variant::Cemd1, 3), 4, 2).unwrap();
+    let env_cfg = LearnerConfig { reward_source: RewardSource::Env, ..small_config(Variant::Cemd4, 3) };
+    let mut td3 = Learner::new(&env_cfg, 4, 2).unwrap();
+    let mut cemd4 = Learner::new(&small_config(Variant::Cemd4, 3), 4, 2).unwrap();
+    for _ in 0..41 {
+        cemd1.update(&replay).unwrap();
+        td3.update(&replay).unwrap();
+        cemd4.update(&replay).unwrap();
+    }
+    assert_eq!(cemd1.policy().unwrap(), td3.policy().unwrap());
+    let (m1, m2) = (cemd1.metrics().unwrap(), td3.metrics().unwrap());
+    assert_eq!(m1, m2);
+    assert_eq!(m1.loss_ub, None);
+    assert_eq!(m1.loss_lb, None);
+    // The extra terms do change the updates.
+    assert_ne!(cemd1.policy().unwrap(), cemd4.policy().unwrap());
+    let m4 = cemd4.metrics().unwrap();
+    assert!(m4.loss_ub.is_some() && m4.loss_lb.is_some() && m4.lb_gap.is_some());
+}
+
+#[test]
+fn same_seed_same_weights_and_updates() {
+    let replay = replay_with_env_equal_to_rg();
+    let run = |seed| {
+        let mut l = Learner::new(&small_config(Variant::Cemd4, seed), 4, 2).unwrap();
+        for _ in 0..10 {
+            l.update(&replay).unwrap();
+        }
+        l.policy().unwrap()
+    };
+    assert_eq!(run(1), run(1));
+    assert_ne!(run(1), run(2));
+}
+
+#[test]
+fn checkpoint_resume_makes_the_same_updates() {
+    let replay = random_replay(3000, 5, 2, 4).unwrap();
+    let cfg = small_config(Variant::Cemd4, 8);
+    let mut straight = Learner::new(&cfg, 5, 2).unwrap();
+    for _ in 0..31 {
+        straight.update(&replay).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    straight.save_checkpoint(dir.path()).unwrap();
+    let mut resumed = Learner::load_checkpoint(dir.path()).unwrap();
+    assert_eq!(resumed.num_updates(), 31);
+    assert_eq!(resumed.config(), straight.config());
+    straight.metrics().unwrap();
+    for _ in 0..30 {
+        straight.update(&replay).unwrap();
+        resumed.update(&replay).unwrap();
+    }
+    assert_eq!(straight.policy().unwrap(), resumed.policy().unwrap());
+    assert_eq!(straight.metrics().unwrap(), resumed.metrics().unwrap());
+    // Critics, targets and Adam moments too: the two checkpoints hold the same tensors.
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    straight.save_checkpoint(a.path()).unwrap();
+    resumed.save_checkpoint(b.path()).unwrap();
+    let load = |d: &std::path::Path| {
+        let map = candle_core::safetensors::load(d.join("networks.safetensors"), &candle_core::Device::Cpu)
+            .unwrap();
+        let mut v: Vec<(String, Vec<f32>)> =
+            map.into_iter().map(|(k, t)| (k, t.flatten_all().unwrap().to_vec1().unwrap())).collect();
+        v.sort_by(|x, y| x.0.cmp(&y.0));
+        v
+    };
+    let (ta, tb) = (load(a.path()), load(b.path()));
+    assert_eq!(ta.len(), 4 * 6 + 2 * 2 * 6);
+    assert_eq!(ta, tb);
+}
+
+#[test]
+fn bad_checkpoints_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    assert!(Learner::load_checkpoint(dir.path()).is_err());
+    let learner = Learner::new(&small_config(Variant::Cemd1, 0), 3, 1).unwrap();
+    learner.save_checkpoint(dir.path()).unwrap();
+    std::fs::write(dir.path().join("networks.safetensors"), b"not safetensors").unwrap();
+    assert!(Learner::load_checkpoint(dir.path()).is_err());
+    std::fs::write(dir.path().join("state.json"), b"{}").unwrap();
+    assert!(Learner::load_checkpoint(dir.path()).is_err());
+}
+
+#[test]
+fn config_from_toml_and_validation() {
+    let cfg = LearnerConfig::from_toml("variant = \"cemd2\"\nbatch_size = 64\nseed = 5\n").unwrap();
+    assert_eq!(cfg.variant, Variant::Cemd2);
+    assert_eq!(cfg.loss_weights().lambda_ub, 0.3);
+    assert_eq!(cfg.gamma, 0.99);
+    assert!(LearnerConfig::from_toml("gamma = 1.5").is_err());
+    assert!(LearnerConfig::from_toml("no_such_key = 1").is_err());
+    let custom =
+        LearnerConfig { variant: Variant::Custom, lambda_lb: 0.5, n_step: 0, ..LearnerConfig::default() };
+    assert!(Learner::new(&custom, 3, 1).is_err());
+}
+
+#[test]
+fn bc_error_is_reported_with_demos() {
+    let replay = random_replay(500, 3, 1, 0).unwrap();
+    let mut learner = Learner::new(&small_config(Variant::Cemd3, 0), 3, 1).unwrap();
+    assert!(learner.set_expert_demos(&[0.0; 5], &[0.0; 2]).is_err());
+    let obs = [0.1, 0.2, 0.3, -0.5, 0.0, 1.0];
+    let actions = [0.9, -0.9];
+    learner.set_expert_demos(&obs, &actions).unwrap();
+    learner.update(&replay).unwrap();
+    let m = learner.metrics().unwrap();
+    let expected: f32 =
+        [(learner.act(&obs[..3]).unwrap()[0] - 0.9), (learner.act(&obs[3..]).unwrap()[0] + 0.9)]
+            .iter()
+            .map(|e| e * e)
+            .sum::<f32>()
+            / 2.0;
+    assert!((m.bc_error.unwrap() - expected).abs() < 1e-6);
+    assert_eq!(m.window_updates, 1);
+    assert_eq!(m.window_actor_updates, 0);
+    assert!(m.lb_gap.is_some() && m.loss_ub.is_none());
+}
+
+/// A 1-D point mass: obs `[x]`, action a in [-1, 1] moves it by `0.2 a`; reward `-|x' - 0.5|`; the
+/// episode ends (terminal) within 0.05 of the target, or is truncated after 25 steps.
+struct PointMass {
+    x: f32,
+    t: u32,
+}
+
+const TARGET: f32 = 0.5;
+const HORIZON: u32 = 25;
+
+impl PointMass {
+    fn reset(rng: &mut ChaCha8Rng) -> Self {
+        Self { x: rng.random_range(-1.0..1.0), t: 0 }
+    }
+
+    /// (next obs, reward, terminal, truncated)
+    fn step(&mut self, a: f32) -> (f32, f32, bool, bool) {
+        self.x = (self.x + 0.2 * a.clamp(-1.0, 1.0)).clamp(-2.0, 2.0);
+        self.t += 1;
+        let dist = (self.x - TARGET).abs();
+        let terminal = dist < 0.05;
+        (self.x, -dist, terminal, !terminal && self.t >= HORIZON)
+    }
+}
+
+/// Trains for a few thousand steps and returns the mean evaluation return over fixed starts.
+fn train_point_mass(cfg: &LearnerConfig) -> (f32, f32) {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xabc);
+    let mut learner = Learner::new(cfg, 1, 1).unwrap();
+    let mut replay = ReplayBuffer::new(cfg.replay_capacity, 1, 1);
+    let (mut env, mut episode, mut step) = (PointMass::reset(&mut rng), 0u64, 0u32);
+    for t in 0..3000 {
+        let obs = [env.x];
+        let action = if t < 300 {
+            rng.random_range(-1.0..1.0)
+        } else {
+            let noise: f32 = rng.random_range(-0.3..0.3);
+            (learner.act(&obs).unwrap()[0] + noise).clamp(-1.0, 1.0)
+        };
+        let (next, reward, terminal, truncated) = env.step(action);
+        replay
+            .push(Transition {
+                actor: 0,
+                episode,
+                step,
+                obs: &obs,
+                action: &[action],
+                next_obs: &[next],
+                r_g: reward,
+                r_ub: reward,
+                env_reward: reward,
+                terminal,
+            })
+            .unwrap();
+        step += 1;
+        if terminal || truncated {
+            env = PointMass::reset(&mut rng);
+            episode += 1;
+            step = 0;
+        }
+        if t >= 300 {
+            learner.update(&replay).unwrap();
+        }
+    }
+    let evaluate = |policy: &dyn Fn(f32) -> f32| {
+        let starts: Vec<f32> = (0..10).map(|i| -1.0 + 0.2 * i as f32).collect();
+        let mut total = 0.0;
+        for &x in &starts {
+            let mut env = PointMass { x, t: 0 };
+            loop {
+                let (_, r, terminal, truncated) = env.step(policy(env.x));
+                total += r;
+                if terminal || truncated {
+                    break;
+                }
+            }
+        }
+        total / starts.len() as f32
+    };
+    let trained = evaluate(&|x| learner.act(&[x]).unwrap()[0]);
+    let idle = evaluate(&|_| 0.0);
+    (trained, idle)
+}
+
+#[test]
+fn learns_a_point_mass_across_three_seeds() {
+    for source in [RewardSource::Env, RewardSource::Emd] {
+        for seed in 0..3 {
+            let cfg = LearnerConfig {
+                reward_source: source,
+                batch_size: 64,
+                actor_hidden: vec![64, 64],
+                critic_hidden: vec![64, 64],
+                replay_capacity: 5000,
+                ..small_config(Variant::Cemd4, seed)
+            };
+            let (trained, idle) = train_point_mass(&cfg);
+            // Standing still scores about -17; driving to the target about -1.7.
+            assert!(trained > -3.0, "{source:?} seed {seed}: return {trained} (idle policy {idle})");
+        }
+    }
+}

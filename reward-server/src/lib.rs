@@ -1,1 +1,32 @@
-//! cemd reward server: the EMD math.
+//! cemd reward server: the EMD math of the paper (sections 2.2 and 3.1) and PWIL's rewarder.
+//!
+//! - [`expert`]: demonstrations -> standardised expert atoms (subsampling, selection, scaling).
+//! - [`reward`]: the reward configuration and the mapping `r = alpha * exp(-sigma * e)`.
+//! - [`greedy`]: per-episode greedy coupling (paper eq. 3) and its lower bound (eq. 6), one stream each.
+//! - [`exact`]: exact optimal transport between uniform masses (the paper's "true EMD", Table 2).
+//! - [`score`]: the offline `score` command's computation.
+
+pub mod exact;
+pub mod expert;
+pub mod greedy;
+pub mod reward;
+pub mod score;
+
+pub use exact::{exact_emd, exact_transport, EmdError, Transport};
+pub use expert::{ExpertConfig, ExpertSet};
+pub use greedy::{StepReward, StreamRewarder};
+pub use reward::RewardConfig;
+pub use score::{score, ScoreConfig, ScoreReport};
+
+/// Errors of the reward computations.
+#[derive(Debug, thiserror::Error)]
+pub enum RewardError {
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("{what} has length {got}, expected {expected}")]
+    Dimension { what: &'static str, expected: usize, got: usize },
+    #[error("non-finite input: {0}")]
+    NonFinite(String),
+    #[error(transparent)]
+    Emd(#[from] EmdError),
+}

@@ -1,1 +1,110 @@
-fn main() {}
+//! `cemd-reward-server`: the reward server's command line.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use cemd_proto::demos::Demonstrations;
+use cemd_reward_server::{score, ExpertConfig, RewardConfig, ScoreConfig};
+use clap::{Args, Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cemd-reward-server", version, about = "cemd reward server: greedy and exact EMD rewards")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Score a rollout's first episode offline against demonstrations.
+    Score(ScoreArgs),
+}
+
+#[derive(Args)]
+struct ScoreArgs {
+    /// Demonstrations (NPZ).
+    #[arg(long)]
+    demos: PathBuf,
+    /// Rollout to score (NPZ, same format); its first episode is scored.
+    #[arg(long)]
+    rollout: PathBuf,
+    /// Keep every K-th demonstration step (1: no subsampling).
+    #[arg(long, default_value_t = ExpertConfig::default().subsample)]
+    subsample: usize,
+    /// Number of demonstration episodes to use (seeded shuffle); default all.
+    #[arg(long)]
+    demos_count: Option<usize>,
+    /// Seed of the episode shuffle and the subsampling offsets.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Horizon T: each agent atom has mass 1/T - mass_epsilon.
+    #[arg(long, default_value_t = RewardConfig::default().horizon)]
+    horizon: usize,
+    /// Atoms are observations only.
+    #[arg(long)]
+    state_only: bool,
+    /// Do not standardise atoms.
+    #[arg(long)]
+    no_standardize: bool,
+    /// Reward scale alpha.
+    #[arg(long, default_value_t = RewardConfig::default().alpha)]
+    alpha: f64,
+    /// Reward sharpness beta (sigma = beta * T / sqrt(D)).
+    #[arg(long, default_value_t = RewardConfig::default().beta)]
+    beta: f64,
+    /// Subtracted from the agent mass 1/T (PWIL's float-safety 1e-6; 0 for the exact 1/T).
+    #[arg(long, default_value_t = RewardConfig::default().mass_epsilon)]
+    mass_epsilon: f64,
+    /// Print one JSON object (greedy_cost, lb_cost, r_g, r_ub, emd_greedy, emd_exact).
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Score(args) => run_score(args),
+    }
+}
+
+fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
+    let config = ScoreConfig {
+        expert: ExpertConfig {
+            demos_count: args.demos_count,
+            subsample: args.subsample,
+            state_only: args.state_only,
+            standardize: !args.no_standardize,
+        },
+        reward: RewardConfig {
+            alpha: args.alpha,
+            beta: args.beta,
+            horizon: args.horizon,
+            mass_epsilon: args.mass_epsilon,
+        },
+        seed: args.seed,
+    };
+    let demos = Demonstrations::read_npz(&args.demos)?;
+    let rollout = Demonstrations::read_npz(&args.rollout)?;
+    let report = score(&demos, &rollout, &config)
+        .with_context(|| format!("scoring {} against {}", args.rollout.display(), args.demos.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    let steps = report.greedy_cost.len() as f64;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / steps;
+    println!("steps scored      {}", report.greedy_cost.len());
+    println!("greedy EMD        {:.6}", report.emd_greedy);
+    println!("lower-bound EMD   {:.6}", report.lb_cost.iter().sum::<f64>());
+    println!("exact EMD         {:.6}", report.emd_exact);
+    println!("mean r_g          {:.6}", mean(&report.r_g));
+    println!("mean r_ub         {:.6}", mean(&report.r_ub));
+    println!("mean r_g - r_ub   {:.6}", mean(&report.r_g) - mean(&report.r_ub));
+    Ok(())
+}

@@ -1,0 +1,561 @@
+//! Greedy coupling (paper eq. 3, PWIL's rewarder) and its lower bound (paper eq. 6), per episode stream.
+//!
+//! Each expert atom is a hole of capacity `1/N`; each agent atom brings mass `w = 1/T - mass_epsilon`
+//! (see [`RewardConfig::mass_epsilon`]). For every agent atom, in arrival order:
+//! - greedy cost `e_g`: visit the still-open holes nearest first; a hole whose capacity is at most the
+//!   remaining mass is filled and closed, otherwise it takes the rest and the step ends;
+//! - lower-bound cost `e_LB = w * min_j d(x, y_j)`: all mass to the nearest atom, capacities ignored.
+//!
+//! Ties between holes at the same distance go to the lowest atom index (numpy's `argmin` in PWIL).
+//!
+//! **When capacity runs out.** With PWIL's `mass_epsilon` T atoms use `1 - T * mass_epsilon` of the unit
+//! expert capacity, so a horizon-long episode never exhausts it. An episode longer than T (or
+//! `mass_epsilon = 0` with rounding) can: once every hole is closed, the mass still to move goes to the
+//! nearest atom at the lower-bound price (as if uncapacitated) and [`StreamRewarder::overflow_steps`]
+//! counts the step. Costs stay finite and `e_LB <= e_g` still holds; nothing panics.
+//!
+//! **Speed.** Distances are scanned in f32 over dimension-major atoms (one pass, eight lanes, AVX2+FMA
+//! when the CPU has it), then every hole that could be the nearest within the scan's rounding bound is
+//! re-measured in f64, so the choice and the cost are those of an f64 computation.
+
+use std::sync::Arc;
+
+use crate::expert::{ExpertSet, LANES};
+use crate::reward::{reward_of_cost, RewardConfig};
+use crate::RewardError;
+
+/// Costs and rewards of one agent step.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StepReward {
+    /// Greedy coupling cost `e_g` of this step.
+    pub greedy_cost: f64,
+    /// Lower-bound cost `e_LB` (all mass to the nearest expert atom); always `<= greedy_cost`.
+    pub lb_cost: f64,
+    /// Greedy reward `alpha * exp(-sigma * e_g)`.
+    pub r_g: f64,
+    /// Upper-bound reward `alpha * exp(-sigma * e_LB)`; always `>= r_g`.
+    pub r_ub: f64,
+}
+
+/// The greedy coupling state of one episode stream (one actor's current episode).
+#[derive(Debug, Clone)]
+pub struct StreamRewarder {
+    experts: Arc<ExpertSet>,
+    mass: f64,
+    alpha: f64,
+    sigma: f64,
+    /// Remaining capacity of each hole.
+    capacity: Vec<f64>,
+    /// 0 for an open hole, +inf for a closed one or padding; added to scanned distances.
+    closed: Vec<f32>,
+    open: usize,
+    steps: usize,
+    overflow_steps: usize,
+    use_avx2: bool,
+    atom64: Vec<f64>,
+    atom32: Vec<f32>,
+    dist2: Vec<f32>,
+}
+
+impl StreamRewarder {
+    /// A fresh stream (all holes full) over `experts`.
+    pub fn new(experts: Arc<ExpertSet>, config: &RewardConfig) -> Result<Self, RewardError> {
+        let mass = config.agent_mass()?;
+        if experts.is_empty() {
+            return Err(RewardError::Config("the expert set has no atoms".into()));
+        }
+        let dim = experts.dim();
+        let padded = experts.padded_len();
+        let mut stream = Self {
+            mass,
+            alpha: config.alpha,
+            sigma: config.sigma(experts.reward_dim()),
+            capacity: vec![0.0; experts.len()],
+            closed: vec![0.0; padded],
+            open: 0,
+            steps: 0,
+            overflow_steps: 0,
+            use_avx2: avx2_available(),
+            atom64: vec![0.0; dim],
+            atom32: vec![0.0; dim],
+            dist2: vec![0.0; padded],
+            experts,
+        };
+        stream.reset();
+        Ok(stream)
+    }
+
+    /// Starts a new episode: every hole back to capacity `1/N`.
+    pub fn reset(&mut self) {
+        let n = self.experts.len();
+        self.capacity.iter_mut().for_each(|c| *c = 1.0 / n as f64);
+        self.closed.iter_mut().enumerate().for_each(|(j, c)| *c = if j < n { 0.0 } else { f32::INFINITY });
+        self.open = n;
+        self.steps = 0;
+        self.overflow_steps = 0;
+    }
+
+    /// Scores one raw agent step (observation and action as the environment gives them).
+    pub fn step(&mut self, obs: &[f32], action: &[f32]) -> Result<StepReward, RewardError> {
+        let experts = Arc::clone(&self.experts);
+        experts.agent_atom(obs, action, &mut self.atom64)?;
+        Ok(self.step_standardized())
+    }
+
+    /// Scores one agent atom that is already standardised (length `dim`).
+    pub fn step_atom(&mut self, atom: &[f64]) -> Result<StepReward, RewardError> {
+        if atom.len() != self.experts.dim() {
+            return Err(RewardError::Dimension {
+                what: "agent atom",
+                expected: self.experts.dim(),
+                got: atom.len(),
+            });
+        }
+        if atom.iter().any(|v| !v.is_finite()) {
+            return Err(RewardError::NonFinite("agent atom".into()));
+        }
+        self.atom64.copy_from_slice(atom);
+        Ok(self.step_standardized())
+    }
+
+    /// Agent steps scored since the last reset.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Steps since the last reset that found every hole closed (see the module docs).
+    pub fn overflow_steps(&self) -> usize {
+        self.overflow_steps
+    }
+
+    /// Expert capacity still open (1 at reset).
+    pub fn remaining_capacity(&self) -> f64 {
+        self.capacity.iter().sum()
+    }
+
+    /// The agent atom mass `1/T - mass_epsilon`.
+    pub fn agent_mass(&self) -> f64 {
+        self.mass
+    }
+
+    fn step_standardized(&mut self) -> StepReward {
+        let experts = Arc::clone(&self.experts);
+        let n = experts.len();
+        for (a32, &a64) in self.atom32.iter_mut().zip(&self.atom64) {
+            *a32 = a64 as f32;
+        }
+        squared_distances(&experts, &self.atom32, &mut self.dist2, self.use_avx2);
+        let bound = ScanBound::new(&experts, &self.atom64);
+        let (min_all, min_open) = minima(&self.dist2[..n], &self.closed[..n]);
+
+        let (nearest, nearest_distance) = self.nearest_exact(&bound, min_all, false);
+        let lb_cost = self.mass * nearest_distance;
+
+        let mut left = self.mass;
+        let mut cost = 0.0;
+        if self.open > 0 {
+            let (mut hole, mut distance) = if self.closed[nearest] == 0.0 {
+                (nearest, nearest_distance)
+            } else {
+                self.nearest_exact(&bound, min_open, true)
+            };
+            loop {
+                let capacity = self.capacity[hole];
+                if left >= capacity {
+                    cost += capacity * distance;
+                    left -= capacity;
+                    self.capacity[hole] = 0.0;
+                    self.closed[hole] = f32::INFINITY;
+                    self.open -= 1;
+                    if left <= 0.0 || self.open == 0 {
+                        break;
+                    }
+                    let (_, min_open) = minima(&self.dist2[..n], &self.closed[..n]);
+                    (hole, distance) = self.nearest_exact(&bound, min_open, true);
+                } else {
+                    cost += left * distance;
+                    self.capacity[hole] -= left;
+                    left = 0.0;
+                    break;
+                }
+            }
+        }
+        if left > 0.0 {
+            if self.overflow_steps == 0 {
+                tracing::warn!(
+                    step = self.steps,
+                    "expert capacity exhausted: the rest goes to the nearest atom"
+                );
+            }
+            self.overflow_steps += 1;
+            cost += left * nearest_distance;
+        }
+        self.steps += 1;
+        StepReward {
+            greedy_cost: cost,
+            lb_cost,
+            r_g: reward_of_cost(self.alpha, self.sigma, cost),
+            r_ub: reward_of_cost(self.alpha, self.sigma, lb_cost),
+        }
+    }
+
+    /// Among holes (open ones only if `open_only`) whose scanned squared distance is within the
+    /// rounding bound of `min2`, the one nearest in f64 (lowest index on ties) and its distance.
+    fn nearest_exact(&self, bound: &ScanBound, min2: f32, open_only: bool) -> (usize, f64) {
+        let threshold = bound.threshold(min2);
+        let mut best = (usize::MAX, f64::INFINITY);
+        for (j, (&d2, &closed)) in self.dist2.iter().zip(&self.closed).take(self.experts.len()).enumerate() {
+            let d2 = if open_only { d2 + closed } else { d2 };
+            if d2 <= threshold {
+                let distance = exact_distance(self.experts.atom(j), &self.atom64);
+                if distance < best.1 || best.0 == usize::MAX {
+                    best = (j, distance);
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Bound on the f32 scan's error, so that no hole that is nearest in f64 is missed.
+struct ScanBound {
+    absolute: f64,
+    relative: f64,
+}
+
+impl ScanBound {
+    fn new(experts: &ExpertSet, atom: &[f64]) -> Self {
+        let dim = atom.len() as f64;
+        let max_x = atom.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        // Each coordinate difference is off by at most (|x| + |y|) * eps32 (rounding of both inputs
+        // and of the subtraction); the accumulated squares by dim * eps32 relative. Margins of 4x.
+        let eps = f64::from(f32::EPSILON);
+        Self {
+            absolute: 4.0 * dim.sqrt() * (max_x + experts.max_abs_coordinate()) * eps,
+            relative: 4.0 * dim * eps + 1e-6,
+        }
+    }
+
+    /// Squared scanned distance below which a hole might be the nearest.
+    fn threshold(&self, min2: f32) -> f32 {
+        let d = f64::from(min2).sqrt() * (1.0 + self.relative) + 2.0 * self.absolute;
+        (d * d * (1.0 + self.relative)) as f32
+    }
+}
+
+/// Euclidean distance in f64.
+pub(crate) fn exact_distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+}
+
+/// (min over all, min over open) of the scanned squared distances.
+fn minima(dist2: &[f32], closed: &[f32]) -> (f32, f32) {
+    let mut all = [f32::INFINITY; LANES];
+    let mut open = [f32::INFINITY; LANES];
+    let chunks = dist2.chunks_exact(LANES).zip(closed.chunks_exact(LANES));
+    for (d, c) in chunks {
+        for l in 0..LANES {
+            all[l] = if d[l] < all[l] { d[l] } else { all[l] };
+            let v = d[l] + c[l];
+            open[l] = if v < open[l] { v } else { open[l] };
+        }
+    }
+    let tail = dist2.len() / LANES * LANES;
+    for (d, c) in dist2[tail..].iter().zip(&closed[tail..]) {
+        all[0] = all[0].min(*d);
+        open[0] = open[0].min(d + c);
+    }
+    (all.iter().fold(f32::INFINITY, |m, &v| m.min(v)), open.iter().fold(f32::INFINITY, |m, &v| m.min(v)))
+}
+
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Squared f32 distances from `atom` to every (padded) expert atom, into `out`.
+fn squared_distances(experts: &ExpertSet, atom: &[f32], out: &mut [f32], use_avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2 {
+        // SAFETY: `use_avx2` is true only when the running CPU reports AVX2 and FMA.
+        unsafe { squared_distances_avx2(experts.atoms_by_dim(), experts.padded_len(), atom, out) };
+        return;
+    }
+    let _ = use_avx2;
+    squared_distances_body::<false>(experts.atoms_by_dim(), experts.padded_len(), atom, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn squared_distances_avx2(by_dim: &[f32], padded: usize, atom: &[f32], out: &mut [f32]) {
+    squared_distances_body::<true>(by_dim, padded, atom, out);
+}
+
+/// Atoms per register block: 8 accumulators of 8 lanes stay in registers across all dimensions.
+const GROUPS: usize = 8;
+
+#[inline(always)]
+fn squared_distances_body<const FMA: bool>(by_dim: &[f32], padded: usize, atom: &[f32], out: &mut [f32]) {
+    let mut start = 0;
+    while start + GROUPS * LANES <= padded {
+        block::<FMA, GROUPS>(by_dim, padded, atom, start, out);
+        start += GROUPS * LANES;
+    }
+    while start < padded {
+        block::<FMA, 1>(by_dim, padded, atom, start, out);
+        start += LANES;
+    }
+}
+
+#[inline(always)]
+fn block<const FMA: bool, const G: usize>(
+    by_dim: &[f32],
+    padded: usize,
+    atom: &[f32],
+    start: usize,
+    out: &mut [f32],
+) {
+    let mut acc = [[0.0f32; LANES]; G];
+    for (k, &x) in atom.iter().enumerate() {
+        let row = &by_dim[k * padded + start..k * padded + start + G * LANES];
+        for (a, y) in acc.iter_mut().zip(row.chunks_exact(LANES)) {
+            for l in 0..LANES {
+                let d = y[l] - x;
+                a[l] = if FMA { d.mul_add(d, a[l]) } else { a[l] + d * d };
+            }
+        }
+    }
+    for (o, a) in out[start..start + G * LANES].chunks_exact_mut(LANES).zip(&acc) {
+        o.copy_from_slice(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::expert::ExpertConfig;
+    use cemd_proto::demos::Demonstrations;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Expert set of the given 1-D points (obs_dim 1, act_dim 0), no standardisation, no subsampling.
+    fn experts_1d(points: &[f32]) -> Arc<ExpertSet> {
+        let d = Demonstrations::new(1, 0, points.to_vec(), vec![], vec![points.len()], None).unwrap();
+        let config = ExpertConfig { subsample: 1, standardize: false, ..Default::default() };
+        Arc::new(ExpertSet::build(&d, &config, 0).unwrap())
+    }
+
+    fn exact_mass(horizon: usize) -> RewardConfig {
+        RewardConfig { horizon, mass_epsilon: 0.0, ..Default::default() }
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-12 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    #[test]
+    fn hand_computed_greedy_and_lower_bound() {
+        // Holes at 0 and 10, capacity 1/2 each; agent mass 1/4 (T = 4, exact mass).
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 10.0]), &exact_mass(4)).unwrap();
+        let costs: Vec<(f64, f64)> = [1.0, 1.0, 1.0, 1.0]
+            .iter()
+            .map(|&x| {
+                let r = s.step(&[x], &[]).unwrap();
+                (r.greedy_cost, r.lb_cost)
+            })
+            .collect();
+        // Steps 1-2 fill hole 0 at distance 1; steps 3-4 go to hole 10 at distance 9.
+        assert!(close(costs[0].0, 0.25) && close(costs[1].0, 0.25));
+        assert!(close(costs[2].0, 2.25) && close(costs[3].0, 2.25));
+        for (_, lb) in &costs {
+            assert!(close(*lb, 0.25));
+        }
+        assert!(close(s.remaining_capacity(), 0.0));
+        assert_eq!(s.overflow_steps(), 0);
+    }
+
+    #[test]
+    fn a_step_can_split_over_several_holes() {
+        // Three holes of capacity 1/3; mass 1/2 (T = 2): the first step fills hole 0 (d 0) and puts
+        // 1/6 into hole 1 (d 1); the second fills the rest of hole 1 (1/6 at d 1) and 1/3 of hole 2 (d 2).
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0, 2.0]), &exact_mass(2)).unwrap();
+        let a = s.step(&[0.0], &[]).unwrap();
+        assert!(close(a.greedy_cost, 1.0 / 6.0), "{a:?}");
+        assert!(close(a.lb_cost, 0.0));
+        let b = s.step(&[0.0], &[]).unwrap();
+        assert!(close(b.greedy_cost, 1.0 / 6.0 + 2.0 / 3.0), "{b:?}");
+    }
+
+    #[test]
+    fn rewards_follow_the_mapping() {
+        let config = RewardConfig { alpha: 2.0, beta: 3.0, horizon: 4, mass_epsilon: 0.0 };
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 10.0]), &config).unwrap();
+        let r = s.step(&[1.0], &[]).unwrap();
+        let sigma = 3.0 * 4.0 / 1.0;
+        assert!(close(r.r_g, 2.0 * (-sigma * r.greedy_cost).exp()));
+        assert!(close(r.r_ub, 2.0 * (-sigma * r.lb_cost).exp()));
+    }
+
+    #[test]
+    fn fig1_greedy_is_worse_than_optimal() {
+        // Paper Fig. 1: holes e2 (at 0) and e3 (at 3); agent atoms arrive p2 (at 1) then p3 (at 0).
+        // Greedy puts p2 into e2 (its nearest), so p3 must travel to e3: cost (1 + 3)/2 = 2.
+        // Optimal sends p2 to e3 and p3 to e2: (2 + 0)/2 = 1.
+        let experts = experts_1d(&[0.0, 3.0]);
+        let mut s = StreamRewarder::new(Arc::clone(&experts), &exact_mass(2)).unwrap();
+        let g: f64 = [1.0, 0.0].iter().map(|&x| s.step(&[x], &[]).unwrap().greedy_cost).sum();
+        assert!(close(g, 2.0));
+        let exact = crate::exact::exact_emd(&[1.0, 0.0], experts.atoms(), 1).unwrap();
+        assert!(close(exact, 1.0));
+        assert!(exact < g);
+    }
+
+    #[test]
+    fn ties_and_duplicated_atoms_go_to_the_lowest_index() {
+        // Holes at -1 and +1 tie for an agent at 0; a duplicated hole (5, 5) acts as one of twice the capacity.
+        let mut s = StreamRewarder::new(experts_1d(&[-1.0, 1.0, 5.0, 5.0]), &exact_mass(8)).unwrap();
+        for _ in 0..2 {
+            s.step(&[0.0], &[]).unwrap();
+        }
+        // Two steps of 1/8 fill hole 0 (capacity 1/4); the third goes to hole 1, same distance.
+        assert_eq!(s.capacity[0], 0.0);
+        assert!(close(s.capacity[1], 0.25));
+        let r = s.step(&[0.0], &[]).unwrap();
+        assert!(close(r.greedy_cost, 0.125));
+        assert!(close(s.capacity[1], 0.125));
+        // At 5, the duplicates take 4 steps in total at zero cost.
+        for _ in 0..4 {
+            assert_eq!(s.step(&[5.0], &[]).unwrap().greedy_cost, 0.0);
+        }
+        assert_eq!(s.capacity[2], 0.0);
+        assert_eq!(s.capacity[3], 0.0);
+    }
+
+    #[test]
+    fn more_atoms_than_the_horizon_overflow_to_the_nearest_atom() {
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 4.0]), &exact_mass(2)).unwrap();
+        s.step(&[1.0], &[]).unwrap();
+        s.step(&[1.0], &[]).unwrap();
+        assert_eq!(s.overflow_steps(), 0);
+        let r = s.step(&[1.0], &[]).unwrap();
+        assert_eq!(s.overflow_steps(), 1);
+        assert!(close(r.greedy_cost, 0.5) && close(r.lb_cost, 0.5));
+        s.reset();
+        assert_eq!((s.steps(), s.overflow_steps()), (0, 0));
+        assert!(close(s.remaining_capacity(), 1.0));
+    }
+
+    #[test]
+    fn pwil_mass_leaves_capacity_after_the_horizon() {
+        let config = RewardConfig { horizon: 10, ..Default::default() };
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0, 2.0]), &config).unwrap();
+        for _ in 0..10 {
+            s.step(&[0.5], &[]).unwrap();
+        }
+        assert!(close(s.remaining_capacity(), 10.0 * 1e-6));
+        assert_eq!(s.overflow_steps(), 0);
+        // Episode ended early: reset restores everything.
+        s.reset();
+        s.step(&[0.5], &[]).unwrap();
+        assert!(close(s.remaining_capacity(), 1.0 - (0.1 - 1e-6)));
+    }
+
+    /// Reference: PWIL's loop written plainly in f64 (sort all open holes by distance).
+    fn reference_episode(experts: &ExpertSet, atoms: &[Vec<f64>], mass: f64) -> Vec<(f64, f64)> {
+        let n = experts.len();
+        let mut capacity = vec![1.0 / n as f64; n];
+        let mut open = vec![true; n];
+        atoms
+            .iter()
+            .map(|x| {
+                let d: Vec<f64> = (0..n).map(|j| exact_distance(experts.atom(j), x)).collect();
+                let lb = mass * d.iter().cloned().fold(f64::INFINITY, f64::min);
+                let mut w = mass;
+                let mut cost = 0.0;
+                while w > 0.0 {
+                    let mut best = usize::MAX;
+                    for j in 0..n {
+                        if open[j] && (best == usize::MAX || d[j] < d[best]) {
+                            best = j;
+                        }
+                    }
+                    if w >= capacity[best] {
+                        w -= capacity[best];
+                        cost += capacity[best] * d[best];
+                        capacity[best] = 0.0;
+                        open[best] = false;
+                    } else {
+                        cost += w * d[best];
+                        capacity[best] -= w;
+                        w = 0.0;
+                    }
+                }
+                (cost, lb)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn matches_a_plain_reference_on_random_data_and_bounds_hold() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for case in 0..30 {
+            let obs_dim = rng.random_range(1..8);
+            let act_dim = rng.random_range(0..4);
+            let steps = rng.random_range(5..60);
+            let obs: Vec<f32> = (0..steps * obs_dim).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let act: Vec<f32> = (0..steps * act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let d = Demonstrations::new(obs_dim, act_dim, obs, act, vec![steps], None).unwrap();
+            let config = ExpertConfig { subsample: rng.random_range(1..4), ..Default::default() };
+            let experts = Arc::new(ExpertSet::build(&d, &config, case).unwrap());
+            let horizon = rng.random_range(3..40);
+            let reward = RewardConfig { horizon, ..Default::default() };
+            let mut s = StreamRewarder::new(Arc::clone(&experts), &reward).unwrap();
+            let agent: Vec<Vec<f64>> = (0..horizon)
+                .map(|_| (0..experts.dim()).map(|_| rng.random_range(-2.0..2.0)).collect())
+                .collect();
+            let expected = reference_episode(&experts, &agent, s.agent_mass());
+            for (x, (g, lb)) in agent.iter().zip(expected) {
+                let r = s.step_atom(x).unwrap();
+                assert!(close(r.greedy_cost, g), "case {case}: {} vs {g}", r.greedy_cost);
+                assert!(close(r.lb_cost, lb), "case {case}");
+                assert!(r.lb_cost <= r.greedy_cost && r.r_ub >= r.r_g);
+            }
+        }
+    }
+
+    #[test]
+    fn portable_and_avx2_scans_agree() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let steps = 77;
+        let obs: Vec<f32> = (0..steps * 13).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let d = Demonstrations::new(13, 0, obs, vec![], vec![steps], None).unwrap();
+        let config = ExpertConfig { subsample: 1, ..Default::default() };
+        let experts = ExpertSet::build(&d, &config, 0).unwrap();
+        let atom: Vec<f32> = (0..13).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let mut a = vec![0.0; experts.padded_len()];
+        let mut b = vec![0.0; experts.padded_len()];
+        squared_distances(&experts, &atom, &mut a, false);
+        squared_distances(&experts, &atom, &mut b, avx2_available());
+        for j in 0..experts.len() {
+            let x: Vec<f64> = atom.iter().map(|&v| f64::from(v)).collect();
+            let exact = exact_distance(experts.atom(j), &x).powi(2);
+            assert!((f64::from(a[j]) - exact).abs() < 1e-4 * (1.0 + exact));
+            assert!((f64::from(b[j]) - exact).abs() < 1e-4 * (1.0 + exact));
+        }
+    }
+
+    #[test]
+    fn bad_steps_are_refused() {
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0]), &RewardConfig::default()).unwrap();
+        assert!(matches!(s.step(&[0.0, 1.0], &[]), Err(RewardError::Dimension { .. })));
+        assert!(matches!(s.step(&[f32::INFINITY], &[]), Err(RewardError::NonFinite(_))));
+        assert!(matches!(s.step_atom(&[f64::NAN]), Err(RewardError::NonFinite(_))));
+        assert_eq!(s.steps(), 0);
+    }
+}

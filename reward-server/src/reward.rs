@@ -1,0 +1,99 @@
+//! Reward configuration and the mapping from a transport cost to a reward (paper eq. 5, PWIL).
+
+use serde::{Deserialize, Serialize};
+
+use crate::RewardError;
+
+/// Constants of the greedy coupling and of the reward mapping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Reward scale: `r = alpha * exp(-sigma * e)` (PWIL: 5).
+    pub alpha: f64,
+    /// Reward sharpness: `sigma = beta * T / sqrt(D)` (PWIL: 5).
+    pub beta: f64,
+    /// Fixed episode horizon T; each agent atom carries mass `1/T - mass_epsilon` (PWIL: 1000).
+    pub horizon: usize,
+    /// Subtracted from each agent atom's mass `1/T`. PWIL uses 1e-6 "for float safety", so that T
+    /// atoms never quite exhaust the expert capacity; the default follows PWIL so that costs match
+    /// its rewarder. Set 0 for the paper's exact `1/T`. Both the greedy cost and the lower bound use
+    /// the same mass, so `e_LB <= e_g` holds exactly.
+    pub mass_epsilon: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self { alpha: 5.0, beta: 5.0, horizon: 1000, mass_epsilon: 1e-6 }
+    }
+}
+
+impl RewardConfig {
+    /// Checks the constants and returns the agent atom mass `1/T - mass_epsilon`.
+    pub fn agent_mass(&self) -> Result<f64, RewardError> {
+        if self.horizon == 0 {
+            return Err(RewardError::Config("horizon must be at least 1".into()));
+        }
+        if !self.alpha.is_finite() || !self.beta.is_finite() || self.beta < 0.0 {
+            return Err(RewardError::Config(format!(
+                "alpha ({}) must be finite and beta ({}) finite and >= 0",
+                self.alpha, self.beta
+            )));
+        }
+        let mass = 1.0 / self.horizon as f64 - self.mass_epsilon;
+        if !(self.mass_epsilon >= 0.0 && mass > 0.0) {
+            return Err(RewardError::Config(format!(
+                "mass_epsilon {} must be >= 0 and below 1/horizon = {}",
+                self.mass_epsilon,
+                1.0 / self.horizon as f64
+            )));
+        }
+        Ok(mass)
+    }
+
+    /// `sigma = beta * T / sqrt(D)`, D = obs_dim + act_dim (also in state-only mode, as PWIL).
+    pub fn sigma(&self, reward_dim: usize) -> f64 {
+        self.beta * self.horizon as f64 / (reward_dim as f64).sqrt()
+    }
+}
+
+/// `r = alpha * exp(-sigma * cost)`.
+pub fn reward_of_cost(alpha: f64, sigma: f64, cost: f64) -> f64 {
+    alpha * (-sigma * cost).exp()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_pwil_and_sigma_is_hand_computed() {
+        let c = RewardConfig::default();
+        assert_eq!((c.alpha, c.beta, c.horizon), (5.0, 5.0, 1000));
+        assert!((c.agent_mass().unwrap() - 0.000999).abs() < 1e-15);
+        // D = 16: sigma = 5 * 1000 / 4.
+        assert_eq!(c.sigma(16), 1250.0);
+        assert!((reward_of_cost(5.0, 1250.0, 0.001) - 5.0 * (-1.25f64).exp()).abs() < 1e-15);
+        assert_eq!(reward_of_cost(5.0, 1.0, 0.0), 5.0);
+    }
+
+    #[test]
+    fn bad_constants_are_refused() {
+        for c in [
+            RewardConfig { horizon: 0, ..Default::default() },
+            RewardConfig { mass_epsilon: -1.0, ..Default::default() },
+            RewardConfig { mass_epsilon: 0.001, ..Default::default() },
+            RewardConfig { beta: f64::NAN, ..Default::default() },
+        ] {
+            assert!(matches!(c.agent_mass(), Err(RewardError::Config(_))), "{c:?}");
+        }
+    }
+
+    #[test]
+    fn toml_round_trip() {
+        let c = RewardConfig { alpha: 2.0, ..Default::default() };
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<RewardConfig>(&text).unwrap(), c);
+        let partial: RewardConfig = serde_json::from_str(r#"{"beta": 1.0}"#).unwrap();
+        assert_eq!(partial.horizon, 1000);
+    }
+}

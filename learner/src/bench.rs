@@ -27,6 +27,8 @@ pub struct BenchReport {
     pub updates: u64,
     pub seconds: f64,
     pub updates_per_s: f64,
+    /// CPU seconds the timed updates used (all threads), where the OS reports it.
+    pub cpu_seconds: Option<f64>,
 }
 
 /// Fills a replay buffer with `size` random transitions in episodes of 1000 steps.
@@ -69,10 +71,29 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
     for _ in 0..opts.warmup {
         learner.update(&replay)?;
     }
+    let cpu_start = process_cpu_seconds();
     let start = Instant::now();
     for _ in 0..opts.updates {
         learner.update(&replay)?;
     }
     let seconds = start.elapsed().as_secs_f64();
-    Ok(BenchReport { updates: opts.updates, seconds, updates_per_s: opts.updates as f64 / seconds })
+    let cpu_seconds = process_cpu_seconds().zip(cpu_start).map(|(end, start)| end - start);
+    Ok(BenchReport { updates: opts.updates, seconds, updates_per_s: opts.updates as f64 / seconds, cpu_seconds })
+}
+
+/// CPU seconds this process has used so far (all threads), from `/proc/self/stat`; `None` off Linux.
+pub fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15 (1-based).
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    // Linux reports in USER_HZ clock ticks, 100 per second on every mainstream architecture.
+    Some((utime + stime) / 100.0)
+}
+
+/// The 1-minute load average, from `/proc/loadavg`.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok()?.split_whitespace().next()?.parse().ok()
 }

@@ -104,6 +104,7 @@ impl Learner {
     /// A fresh learner; all weights are drawn from the RNG seeded by `cfg.seed`.
     pub fn new(cfg: &LearnerConfig, obs_dim: usize, act_dim: usize) -> Result<Self, LearnerError> {
         cfg.validate()?;
+        crate::allocator::keep_freed_memory();
         if obs_dim == 0 || act_dim == 0 {
             return Err(LearnerError::Shape(format!(
                 "obs_dim {obs_dim} and act_dim {act_dim} must be positive"

@@ -8,8 +8,10 @@
 //! - [`learner`]: [`Learner`], one TD3 update at a time.
 //! - [`metrics`]: per-window averages ([`UpdateMetrics`]).
 //! - [`checkpoint`]: save / resume.
+//! - [`allocator`]: malloc tuning for the update's temporaries.
 //! - [`bench`]: the `cemd-learner bench` speed measurement.
 
+pub mod allocator;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

@@ -58,11 +58,21 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         replay_size: args.replay,
         seed: args.seed,
     };
+    let load_before = bench::load_average();
     let report = bench::run(&opts).context("benchmark failed")?;
     let variant = format!("{:?}", args.variant).to_lowercase();
+    let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
     println!(
-        "cemd-learner bench obs {} act {} threads {} variant {variant} batch 256: {} updates in {:.2} s, updates/s: {:.1}",
-        args.obs_dim, args.act_dim, args.threads, report.updates, report.seconds, report.updates_per_s
+        "cemd-learner bench obs {} act {} threads {} variant {variant} batch 256 (load avg {} before; {} cpu-s): \
+         {} updates in {:.2} s, updates/s: {:.1}",
+        args.obs_dim,
+        args.act_dim,
+        args.threads,
+        fmt(load_before),
+        fmt(report.cpu_seconds),
+        report.updates,
+        report.seconds,
+        report.updates_per_s
     );
     Ok(())
 }

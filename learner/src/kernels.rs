@@ -6,7 +6,7 @@
 
 use std::cell::RefCell;
 
-use candle_core::{CpuStorage, CustomOp2, InplaceOp2, Layout, Shape, Tensor};
+use candle_core::{CpuStorage, InplaceOp2, Layout, Tensor};
 
 /// The contiguous f32 values of a tensor operand.
 fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
@@ -39,24 +39,25 @@ pub enum Activation {
     TanhScale(f32),
 }
 
-/// `act(z + b)` where `z` is `[G, N, out]` and `b` is `[G, 1, out]` (one bias row per group).
+/// `z <- act(z + b)` in place, where `z` is `[G, N, out]` and `b` is `[G, 1, out]` (one bias row per
+/// group). In place because `z` is always a matmul's fresh output: no allocation, no extra pass.
 pub struct BiasAct(pub Activation);
 
-impl CustomOp2 for BiasAct {
+impl InplaceOp2 for BiasAct {
     fn name(&self) -> &'static str {
         "bias-act"
     }
 
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        s1: &mut CpuStorage,
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let z = f32_slice(s1, l1, "bias-act")?;
-        let b = f32_slice(s2, l2, "bias-act")?;
+    ) -> candle_core::Result<()> {
         let width = *l1.dims().last().unwrap_or(&1);
+        let z = f32_slice_mut(s1, l1, "bias-act")?;
+        let b = f32_slice(s2, l2, "bias-act")?;
         let groups = b.len() / width.max(1);
         if groups == 0 || b.len() != groups * width || z.len() % b.len() != 0 {
             return Err(candle_core::Error::Msg(format!(
@@ -66,61 +67,55 @@ impl CustomOp2 for BiasAct {
             )));
         }
         let per_group = z.len() / groups;
-        let mut out = vec![0f32; z.len()];
-        for ((zg, og), bg) in
-            z.chunks_exact(per_group).zip(out.chunks_exact_mut(per_group)).zip(b.chunks_exact(width))
-        {
-            for (zr, or) in zg.chunks_exact(width).zip(og.chunks_exact_mut(width)) {
+        for (zg, bg) in z.chunks_exact_mut(per_group).zip(b.chunks_exact(width)) {
+            for zr in zg.chunks_exact_mut(width) {
                 match self.0 {
-                    Activation::Relu => {
-                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
-                            *o = (z + b).max(0.0);
-                        }
-                    }
-                    Activation::Identity => {
-                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
-                            *o = z + b;
-                        }
-                    }
+                    Activation::Relu => zr.iter_mut().zip(bg).for_each(|(z, b)| *z = (*z + b).max(0.0)),
+                    Activation::Identity => zr.iter_mut().zip(bg).for_each(|(z, b)| *z += b),
                     Activation::TanhScale(s) => {
-                        for ((o, z), b) in or.iter_mut().zip(zr).zip(bg) {
-                            *o = (z + b).tanh() * s;
-                        }
+                        zr.iter_mut().zip(bg).for_each(|(z, b)| *z = (*z + b).tanh() * s)
                     }
                 }
             }
         }
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+        Ok(())
     }
 }
 
-/// The gradient through an activation, from its output `y`: `dz = dy * act'(y)`.
+/// The gradient through an activation, in place: `dy <- dy * act'(y)`, from the activation's output `y`.
 pub struct ActGrad(pub Activation);
 
-impl CustomOp2 for ActGrad {
+impl InplaceOp2 for ActGrad {
     fn name(&self) -> &'static str {
         "act-grad"
     }
 
     fn cpu_fwd(
         &self,
-        s1: &CpuStorage,
+        s1: &mut CpuStorage,
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let dy = f32_slice(s1, l1, "act-grad")?;
+    ) -> candle_core::Result<()> {
+        if self.0 == Activation::Identity {
+            return Ok(());
+        }
+        let dy = f32_slice_mut(s1, l1, "act-grad")?;
         let y = f32_slice(s2, l2, "act-grad")?;
         if dy.len() != y.len() {
             return Err(candle_core::Error::Msg("act-grad: operand sizes differ".into()));
         }
-        let out: Vec<f32> = match self.0 {
-            Activation::Relu => dy.iter().zip(y).map(|(d, y)| if *y > 0.0 { *d } else { 0.0 }).collect(),
-            Activation::Identity => dy.to_vec(),
+        match self.0 {
+            Activation::Relu => dy.iter_mut().zip(y).for_each(|(d, y)| {
+                if *y <= 0.0 {
+                    *d = 0.0
+                }
+            }),
+            Activation::Identity => unreachable!("handled above"),
             // y = s tanh(z)  =>  dy/dz = s (1 - tanh^2) = s - y^2 / s.
-            Activation::TanhScale(s) => dy.iter().zip(y).map(|(d, y)| d * (s - y * y / s)).collect(),
-        };
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
+            Activation::TanhScale(s) => dy.iter_mut().zip(y).for_each(|(d, y)| *d *= s - y * y / s),
+        }
+        Ok(())
     }
 }
 

@@ -108,8 +108,8 @@ impl MlpGroup {
         let mut inputs = Vec::with_capacity(self.layers.len());
         let mut outputs = Vec::with_capacity(self.layers.len());
         for (l, layer) in self.layers.iter().enumerate() {
-            let z = input.matmul(&layer.weight)?;
-            let y = z.apply_op2_no_bwd(&layer.bias, &BiasAct(self.activation(l)))?;
+            let y = input.matmul(&layer.weight)?;
+            y.inplace_op2(&layer.bias, &BiasAct(self.activation(l)))?;
             inputs.push(input);
             input = y.clone();
             outputs.push(y);
@@ -117,7 +117,8 @@ impl MlpGroup {
         Ok(ForwardCache { inputs, outputs })
     }
 
-    /// Back-propagates `d_out` (`[G, N, out]`, the loss gradient w.r.t. the activated output).
+    /// Back-propagates `d_out` (`[G, N, out]`, the loss gradient w.r.t. the activated output; it is
+    /// overwritten, so pass a tensor of your own).
     /// Returns the parameter gradients (when `param_grads`) and the gradient w.r.t. the input
     /// (`[G, N, in]`, when `input_grad`).
     pub fn backward(
@@ -132,12 +133,13 @@ impl MlpGroup {
         let mut dy = d_out.clone();
         let mut dx = None;
         for l in (0..self.layers.len()).rev() {
-            let dz = dy.apply_op2_no_bwd(&cache.outputs[l], &ActGrad(self.activation(l)))?;
+            dy.inplace_op2(&cache.outputs[l], &ActGrad(self.activation(l)))?;
+            let dz = &dy;
             if param_grads {
                 let x = &cache.inputs[l];
-                let dw = x.t()?.matmul(&dz)?;
+                let dw = x.t()?.matmul(dz)?;
                 let n = dz.dim(1)?;
-                let db = ones.narrow(2, 0, n)?.broadcast_as((self.groups, 1, n))?.matmul(&dz)?;
+                let db = ones.narrow(2, 0, n)?.broadcast_as((self.groups, 1, n))?.matmul(dz)?;
                 grads.push((dw, db));
             }
             if l > 0 || input_grad {

@@ -4,3 +4,4 @@ pub mod bench;
 pub mod env;
 pub mod envs;
 pub mod physics;
+pub mod render;

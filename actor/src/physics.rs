@@ -270,6 +270,37 @@ impl World {
         }
     }
 
+    /// Wraps a 1-DOF impulse joint that something else inserted (the MJCF loader) so the helpers
+    /// below work on it; `None` unless it is a hinge or a slider (free axis: its frame's x).
+    pub fn adopt_joint(
+        &self,
+        handle: ImpulseJointHandle,
+        parent: RigidBodyHandle,
+        child: RigidBodyHandle,
+    ) -> Option<Joint> {
+        let data = &self.physics.impulse_joints.get(handle)?.data;
+        let (kind, free) = if data.locked_axes == JointAxesMask::LOCKED_REVOLUTE_AXES {
+            (JointKind::Revolute, JointAxis::AngX)
+        } else if data.locked_axes == JointAxesMask::LOCKED_PRISMATIC_AXES {
+            (JointKind::Prismatic, JointAxis::LinX)
+        } else {
+            return None;
+        };
+        let (frame1, frame2) = (data.local_frame1, data.local_frame2);
+        Some(Joint {
+            handle,
+            kind,
+            parent,
+            child,
+            limits: data.limits(free).map(|l| [l.min, l.max]),
+            local_anchor1: frame1.translation,
+            local_anchor2: frame2.translation,
+            local_axis1: frame1.rotation * Vector::X,
+            frame1: frame1.rotation,
+            frame2: frame2.rotation,
+        })
+    }
+
     /// The joint's position: radians for a hinge (in `[-pi, pi]`), metres for a slider.
     pub fn joint_position(&self, joint: &Joint) -> f32 {
         let pose1 = self.physics.bodies[joint.parent].position();

@@ -2,6 +2,7 @@
 
 pub mod cartpole;
 pub mod locomotion;
+pub mod mjcf;
 
 use crate::env::{Env, EnvError};
 
@@ -16,6 +17,9 @@ pub struct EnvInfo {
 
 /// Builds an environment by registry name, or `mjcf:<path>` for a user's MJCF robot.
 pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
+    if let Some(env) = mjcf::make(name) {
+        return env;
+    }
     if let Some(env) = cartpole::make(name) {
         return Ok(env);
     }

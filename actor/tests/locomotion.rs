@@ -8,11 +8,18 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::EulerRot;
 
 /// (name, obs size, action size) as PyBullet has them.
-const SUITE: [(&str, usize, usize); 4] =
-    [("hopper", 15, 3), ("walker2d", 22, 6), ("halfcheetah", 26, 6), ("ant", 28, 8)];
+const SUITE: [(&str, usize, usize); 5] =
+    [("hopper", 15, 3), ("walker2d", 22, 6), ("halfcheetah", 26, 6), ("ant", 28, 8), ("humanoid", 44, 17)];
 
-/// Random steps per robot for the long-rollout tests.
-const RANDOM_STEPS: usize = 10_000;
+/// Random steps per robot for the long-rollout tests: 10k, but 4k for the Humanoid, about four
+/// times slower per step, to keep the workspace's test time modest.
+fn random_steps(name: &str) -> usize {
+    if name == "humanoid" {
+        4_000
+    } else {
+        10_000
+    }
+}
 
 fn env(name: &str) -> WalkerEnv {
     WalkerEnv::new(locomotion::robot(name).unwrap_or_else(|| panic!("{name} is not registered")))
@@ -71,7 +78,7 @@ fn registry_lists_every_robot_with_pybullet_sizes() {
 fn observations_stay_finite_and_clipped_over_random_steps() {
     for (name, ..) in SUITE {
         let mut env = env(name);
-        random_rollout(&mut env, 1, RANDOM_STEPS, |_, obs, _| {
+        random_rollout(&mut env, 1, random_steps(name), |_, obs, _| {
             assert!(obs.iter().all(|v| v.is_finite() && v.abs() <= 5.0), "{name}: {obs:?}");
         });
         assert!(env.articulation().is_some_and(|a| a.is_finite()), "{name} diverged");
@@ -80,22 +87,29 @@ fn observations_stay_finite_and_clipped_over_random_steps() {
 
 #[test]
 fn joints_stay_within_their_limits() {
-    // Impulse-joint limits are stiff but not rigid under full random torques: allow 0.1 rad.
-    const SLACK: f32 = 0.1;
+    // Impulse-joint limits are stiff but not rigid under full random torques and falls: a
+    // transient overshoot is allowed (0.1 rad; 0.35 for the Humanoid's chained abdomen and hip
+    // hinges, measured up to 0.3), but almost every sample must sit within 0.02 rad of the range
+    // (99%; 97% for the Humanoid, measured 98.7%).
     for (name, ..) in SUITE {
+        let (slack, max_share) = if name == "humanoid" { (0.35, 0.03) } else { (0.1, 0.01) };
         let mut env = env(name);
         let hinges: Vec<_> = env.robot().hinges().copied().collect();
-        let mut worst = 0.0_f32;
-        random_rollout(&mut env, 2, RANDOM_STEPS / 2, |env, _, _| {
+        let (mut worst, mut samples, mut outside) = (0.0_f32, 0usize, 0usize);
+        random_rollout(&mut env, 2, random_steps(name) / 2, |env, _, _| {
             let body = env.articulation().expect("episode");
             for (j, hinge) in hinges.iter().enumerate() {
                 let (angle, _) = body.joint_state(j);
                 let beyond = (hinge.range[0] - angle).max(angle - hinge.range[1]);
                 worst = worst.max(beyond);
+                samples += 1;
+                outside += (beyond > 0.02) as usize;
             }
         });
-        eprintln!("{name}: worst joint overshoot {worst} rad");
-        assert!(worst < SLACK, "{name}: a joint went {worst} rad beyond its limit");
+        let share = outside as f32 / samples as f32;
+        eprintln!("{name}: worst joint overshoot {worst} rad, {share} of samples beyond 0.02 rad");
+        assert!(worst < slack, "{name}: a joint went {worst} rad beyond its limit");
+        assert!(share < max_share, "{name}: {share} of joint samples beyond their limits");
     }
 }
 
@@ -148,6 +162,34 @@ fn hopper_and_walker_end_exactly_when_low_or_pitched() {
         });
         assert!(endings > 10, "{name}: random actions should topple it ({endings} endings)");
     }
+}
+
+#[test]
+fn humanoid_earns_two_while_up_and_ends_below_078() {
+    let mut env = env("humanoid");
+    let mut endings = 0;
+    random_rollout(&mut env, 10, 1000, |env, _, terminated| {
+        let (z, _) = torso_z_pitch(env);
+        assert_eq!(terminated, z <= 0.78, "humanoid z {z}");
+        assert_eq!(env.last_reward_terms().alive, if z > 0.78 { 2.0 } else { -1.0 });
+        endings += terminated as usize;
+    });
+    assert!(endings > 5, "random actions should topple the humanoid ({endings} endings)");
+}
+
+#[test]
+fn humanoid_electricity_cost_is_scaled_by_425() {
+    let mut plain = env("humanoid");
+    let mut robot = locomotion::robot("humanoid").expect("humanoid");
+    robot.electricity_scale = 1.0;
+    let mut unscaled = WalkerEnv::new(robot);
+    plain.reset(4);
+    unscaled.reset(4);
+    let action = vec![0.5; 17];
+    plain.step(&action).expect("step");
+    unscaled.step(&action).expect("step");
+    let (a, b) = (plain.last_reward_terms().electricity, unscaled.last_reward_terms().electricity);
+    assert!(b < 0.0 && (a - 4.25 * b).abs() < 1e-4 * b.abs(), "{a} vs 4.25 x {b}");
 }
 
 #[test]

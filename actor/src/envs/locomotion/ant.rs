@@ -70,5 +70,6 @@ pub fn robot() -> Robot {
         electricity_scale: 1.0,
         friction: Some(1.5),
         self_collision: false,
+        solver_iterations: 4,
     }
 }

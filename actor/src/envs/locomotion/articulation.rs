@@ -10,6 +10,13 @@ use crate::env::Primitive;
 use crate::physics::{Joint, World, DEFAULT_DENSITY};
 use rapier3d::prelude::*;
 
+/// Mass (kg) and principal inertia (kg m^2) of a shapeless link part, the carrier between two
+/// hinges that share a pivot. The inertia plays the role of MuJoCo's joint armature (0.02 on the
+/// Humanoid's abdomen) and keeps rapier's impulse solver well conditioned (0.1 kg overshot the
+/// limits more).
+const LINK_MASS: f32 = 0.25;
+const LINK_INERTIA: f32 = 0.02;
+
 /// The simulated robot of one episode.
 pub struct Articulation {
     world: World,
@@ -17,6 +24,48 @@ pub struct Articulation {
     bodies: Vec<RigidBodyHandle>,
     /// One hinge per joint, in observation order.
     joints: Vec<Joint>,
+    /// With self-collision: keeps a part from colliding with its ancestors.
+    filter: Option<AncestorFilter>,
+}
+
+/// PyBullet's `URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS`: parts collide with each other
+/// unless one is an ancestor of the other. Bodies carry `part index + 1` as user data.
+struct AncestorFilter {
+    parts: usize,
+    /// `related[a * parts + b]`: a is an ancestor of b or b of a (or a == b).
+    related: Vec<bool>,
+}
+
+impl AncestorFilter {
+    fn new(robot: &Robot) -> Self {
+        let parts = robot.parts.len();
+        let mut related = vec![false; parts * parts];
+        for child in 0..parts {
+            let mut ancestor = Some(child);
+            while let Some(a) = ancestor {
+                related[a * parts + child] = true;
+                related[child * parts + a] = true;
+                ancestor = robot.parts[a].hinge.map(|h| h.parent);
+            }
+        }
+        Self { parts, related }
+    }
+
+    fn part_of(&self, context: &PairFilterContext, body: Option<RigidBodyHandle>) -> Option<usize> {
+        let index = context.bodies.get(body?)?.user_data.checked_sub(1)?;
+        usize::try_from(index).ok().filter(|&i| i < self.parts)
+    }
+}
+
+impl PhysicsHooks for AncestorFilter {
+    fn filter_contact_pair(&self, context: &PairFilterContext) -> Option<SolverFlags> {
+        let a = self.part_of(context, context.rigid_body1);
+        let b = self.part_of(context, context.rigid_body2);
+        match (a, b) {
+            (Some(a), Some(b)) if self.related[a * self.parts + b] => None,
+            _ => Some(SolverFlags::COMPUTE_RIGID_IMPULSES),
+        }
+    }
 }
 
 impl Articulation {
@@ -24,11 +73,20 @@ impl Articulation {
     /// A fresh world per episode carries no solver state over, so episodes are reproducible.
     pub fn build(robot: &Robot, angles: &[f32]) -> Self {
         let mut world = World::new();
+        world.physics.integration_parameters.num_solver_iterations = robot.solver_iterations;
         world.set_self_collision(robot.self_collision);
         let mut bodies = Vec::with_capacity(robot.parts.len());
         let mut joints = Vec::with_capacity(robot.joint_count());
-        for part in &robot.parts {
-            let body = add_part_body(&mut world, &part.shapes);
+        let filter = robot.self_collision.then(|| AncestorFilter::new(robot));
+        for (index, part) in robot.parts.iter().enumerate() {
+            let origin = part.hinge.map_or(Vector::ZERO, |h| h.anchor);
+            let body = add_part_body(&mut world, &part.shapes, origin);
+            world.body_mut(body).user_data = index as u128 + 1;
+            if filter.is_some() {
+                for &collider in world.body(body).colliders().to_vec().iter() {
+                    world.physics.colliders[collider].set_active_hooks(ActiveHooks::FILTER_CONTACT_PAIRS);
+                }
+            }
             // Only the torso is locked: the hinges keep the rest planar (to within a centimetre).
             // Locking any axis of the leg parts as well makes rapier's joint solver blow the
             // chain apart on contact (tried: all of them, translation y alone, rotations alone).
@@ -60,7 +118,7 @@ impl Articulation {
             let pose = displacement * *world.body(body).position();
             world.body_mut(body).set_position(pose, true);
         }
-        Self { world, bodies, joints }
+        Self { world, bodies, joints, filter }
     }
 
     /// Applies one torque per joint (N m, observation order) for the next [`Self::step`].
@@ -72,7 +130,20 @@ impl Articulation {
 
     /// Advances `substeps` physics steps with the torques applied since the last call.
     pub fn step(&mut self, substeps: usize) {
-        self.world.step_substeps(substeps);
+        match &self.filter {
+            None => self.world.step_substeps(substeps),
+            Some(filter) => {
+                // World::step_substeps without hooks, spelled out to pass the filter.
+                for _ in 0..substeps {
+                    self.world.physics.step_with_events(filter, &());
+                }
+                for &body in &self.bodies {
+                    let body = self.world.body_mut(body);
+                    body.reset_forces(false);
+                    body.reset_torques(false);
+                }
+            }
+        }
     }
 
     pub fn part(&self, index: usize) -> &RigidBody {
@@ -108,9 +179,16 @@ impl Articulation {
     }
 }
 
-/// A dynamic body carrying the part's shapes; its origin is the first shape's centre.
-fn add_part_body(world: &mut World, shapes: &[Shape]) -> RigidBodyHandle {
-    let body = match shapes[0] {
+/// A dynamic body carrying the part's shapes; its origin is the first shape's centre. A part
+/// without shapes is a link at the origin of its hinge.
+fn add_part_body(world: &mut World, shapes: &[Shape], origin: Vector) -> RigidBodyHandle {
+    let Some(first) = shapes.first() else {
+        let body = world.add_dynamic_body(origin);
+        let link = MassProperties::new(Vector::ZERO, LINK_MASS, Vector::splat(LINK_INERTIA));
+        world.body_mut(body).set_additional_mass_properties(link, true);
+        return body;
+    };
+    let body = match *first {
         Shape::Capsule { from, to, radius } => world.add_capsule(from, to, radius, DEFAULT_DENSITY).body,
         Shape::Sphere { center, radius } => world.add_sphere(center, radius, DEFAULT_DENSITY).body,
     };

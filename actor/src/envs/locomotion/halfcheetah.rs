@@ -95,5 +95,6 @@ pub fn robot() -> Robot {
         electricity_scale: 1.0,
         friction: None,
         self_collision: false,
+        solver_iterations: 4,
     }
 }

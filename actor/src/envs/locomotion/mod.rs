@@ -1,4 +1,5 @@
-//! The PyBullet locomotion suite rebuilt on rapier3d: Hopper, Walker2D, HalfCheetah and Ant.
+//! The PyBullet locomotion suite rebuilt on rapier3d: Hopper, Walker2D, HalfCheetah, Ant and
+//! Humanoid.
 //!
 //! Each robot is a small [`model::Robot`] description built in code (world coordinates of the
 //! MuJoCo files, see [`model`]); [`walker_base::WalkerEnv`] turns any of them into a task with
@@ -8,6 +9,7 @@ pub mod ant;
 pub mod articulation;
 pub mod halfcheetah;
 pub mod hopper;
+pub mod humanoid;
 pub mod model;
 pub mod walker2d;
 pub mod walker_base;
@@ -18,7 +20,8 @@ use model::Robot;
 use walker_base::WalkerEnv;
 
 /// The suite's robots, in the order `cemd-actor envs` lists them.
-const ROBOTS: [fn() -> Robot; 4] = [hopper::robot, walker2d::robot, halfcheetah::robot, ant::robot];
+const ROBOTS: [fn() -> Robot; 5] =
+    [hopper::robot, walker2d::robot, halfcheetah::robot, ant::robot, humanoid::robot];
 
 /// The robot description registered under `name`.
 pub fn robot(name: &str) -> Option<Robot> {

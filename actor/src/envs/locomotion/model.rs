@@ -43,7 +43,8 @@ pub struct Hinge {
     pub range: [f32; 2],
     /// Torque in N m for a unit action (PyBullet's `power * gear`).
     pub torque: f32,
-    /// Passive spring toward the rest angle: `(stiffness N m/rad, damping N m s/rad)`.
+    /// Passive spring toward the build pose (angle 0, or the nearest limit when the range
+    /// excludes 0): `(stiffness N m/rad, damping N m s/rad)`.
     pub spring: Option<(f32, f32)>,
 }
 
@@ -72,6 +73,8 @@ impl Hinge {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Part {
     pub name: &'static str,
+    /// Empty for a link: the light carrier between hinges that share a pivot (a hip's x, z
+    /// and y hinges), as PyBullet's MJCF importer inserts one per extra joint of a body.
     pub shapes: Vec<Shape>,
     /// `None` for the torso only.
     pub hinge: Option<Hinge>,
@@ -114,8 +117,11 @@ pub struct Robot {
     pub electricity_scale: f32,
     /// Friction coefficient of the robot's surfaces (`None`: the ground's).
     pub friction: Option<f32>,
-    /// Whether non-adjacent parts collide with each other.
+    /// Whether parts collide with each other (never with their ancestors, as in PyBullet).
     pub self_collision: bool,
+    /// Rapier solver iterations per physics step: its default of 4, 8 for the Humanoid, whose
+    /// chained hip and abdomen hinges overshoot their limits by up to 0.45 rad with 4.
+    pub solver_iterations: usize,
 }
 
 impl Robot {

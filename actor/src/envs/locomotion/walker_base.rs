@@ -80,7 +80,7 @@ struct Episode {
     body: Articulation,
     initial_z: f32,
     start_x: f32,
-    potential: f32,
+    potential: f64,
     steps: usize,
     over: bool,
 }
@@ -140,9 +140,12 @@ impl WalkerEnv {
         self.episode.as_mut().map(|e| &mut e.body)
     }
 
-    fn potential(&self, xy: [f32; 2]) -> f32 {
-        let [tx, ty] = self.config.target;
-        -((tx - xy[0]).powi(2) + (ty - xy[1]).powi(2)).sqrt() / CONTROL_DT
+    /// PyBullet's potential `-distance / dt`, in f64: about -6e4 for a target 1000 m away, where
+    /// f32 would quantise the progress reward to steps of 0.004.
+    fn potential(&self, xy: [f32; 2]) -> f64 {
+        let dx = f64::from(self.config.target[0]) - f64::from(xy[0]);
+        let dy = f64::from(self.config.target[1]) - f64::from(xy[1]);
+        -(dx * dx + dy * dy).sqrt() / f64::from(CONTROL_DT)
     }
 
     fn read(&self, body: &Articulation, initial_z: Option<f32>) -> Reading {
@@ -194,7 +197,7 @@ impl WalkerEnv {
         Reading { observation, z, pitch, xy, scaled_positions, scaled_speeds, contacts }
     }
 
-    fn reward_terms(&self, reading: &Reading, action: &[f32], old_potential: f32) -> RewardTerms {
+    fn reward_terms(&self, reading: &Reading, action: &[f32], old_potential: f64) -> RewardTerms {
         let c = &self.config;
         let n = action.len() as f32;
         let alive =
@@ -206,7 +209,7 @@ impl WalkerEnv {
         let at_limit = reading.scaled_positions.iter().filter(|p| p.abs() > c.at_limit).count();
         RewardTerms {
             alive,
-            progress: self.potential(reading.xy) - old_potential,
+            progress: (self.potential(reading.xy) - old_potential) as f32,
             electricity,
             joints_at_limit: c.joints_at_limit_cost * at_limit as f32,
         }

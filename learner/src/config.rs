@@ -199,3 +199,70 @@ impl LearnerConfig {
         Ok(())
     }
 }
+
+/// Command-line settings of the learner: an optional TOML file, then per-field overrides.
+/// Flatten it into a subcommand with `#[command(flatten)]`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ConfigArgs {
+    /// TOML file with any [`LearnerConfig`] fields (the rest keep their defaults).
+    #[arg(long = "learner-config")]
+    pub config_file: Option<std::path::PathBuf>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long, value_enum)]
+    pub variant: Option<Variant>,
+    #[arg(long, value_enum)]
+    pub reward_source: Option<RewardSource>,
+    /// Weight of `L_gUB` (sets the variant to `custom`).
+    #[arg(long)]
+    pub lambda_ub: Option<f32>,
+    /// Weight of `L_LB` (sets the variant to `custom`).
+    #[arg(long)]
+    pub lambda_lb: Option<f32>,
+    /// Lower-bound horizon (sets the variant to `custom`).
+    #[arg(long)]
+    pub n_step: Option<usize>,
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    #[arg(long)]
+    pub replay_capacity: Option<usize>,
+    #[arg(long)]
+    pub max_action: Option<f32>,
+    #[arg(long)]
+    pub gamma: Option<f32>,
+    #[arg(long)]
+    pub actor_lr: Option<f32>,
+    #[arg(long)]
+    pub critic_lr: Option<f32>,
+}
+
+impl ConfigArgs {
+    /// The file's config (or the defaults), with every given flag applied, validated.
+    pub fn resolve(&self) -> Result<LearnerConfig, ConfigError> {
+        let mut cfg = match &self.config_file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| ConfigError::Invalid(format!("cannot read {}: {e}", path.display())))?;
+                LearnerConfig::from_toml(&text)?
+            }
+            None => LearnerConfig::default(),
+        };
+        if self.lambda_ub.is_some() || self.lambda_lb.is_some() || self.n_step.is_some() {
+            // Free weights start from the chosen (or configured) preset's values.
+            let preset =
+                LearnerConfig { variant: self.variant.unwrap_or(cfg.variant), ..cfg.clone() }.loss_weights();
+            cfg.variant = Variant::Custom;
+            cfg.lambda_ub = self.lambda_ub.unwrap_or(preset.lambda_ub);
+            cfg.lambda_lb = self.lambda_lb.unwrap_or(preset.lambda_lb);
+            cfg.n_step = self.n_step.unwrap_or(preset.n_step);
+        } else if let Some(v) = self.variant {
+            cfg.variant = v;
+        }
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field { cfg.$field = v; } )* };
+        }
+        set!(seed, reward_source, batch_size, replay_capacity, max_action, gamma, actor_lr, critic_lr);
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}

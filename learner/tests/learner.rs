@@ -267,3 +267,21 @@ fn learns_a_point_mass_across_three_seeds() {
         }
     }
 }
+
+#[test]
+fn config_args_apply_file_then_flags() {
+    use cemd_learner::config::ConfigArgs;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("learner.toml");
+    std::fs::write(&path, "variant = \"cemd3\"\nseed = 4\n").unwrap();
+    let args =
+        ConfigArgs { config_file: Some(path), seed: Some(9), lambda_ub: Some(0.5), ..ConfigArgs::default() };
+    let cfg = args.resolve().unwrap();
+    assert_eq!(cfg.seed, 9);
+    assert_eq!(cfg.variant, Variant::Custom);
+    // The free weights start from the file's preset (cemd3: lambda_lb 0.3, n 6).
+    let w = cfg.loss_weights();
+    assert_eq!((w.lambda_ub, w.lambda_lb, w.n_step), (0.5, 0.3, 6));
+    let bad = ConfigArgs { gamma: Some(2.0), ..ConfigArgs::default() };
+    assert!(bad.resolve().is_err());
+}

@@ -161,13 +161,24 @@ impl Message for PolicyWeights {
 
 /// The learner's rate-limiter credit: actors pause while the learner has received as many env steps
 /// as it allows, so learning curves do not depend on how many actors run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Pace {
     /// Env steps (replay-bound transitions) the learner has received from all actors.
     pub env_steps_received: u64,
     /// Env steps the learner accepts before it has caught up with its updates.
     pub env_steps_allowed: u64,
     pub learner_step: u64,
+    /// Env steps received per actor id, so each actor knows how many of its own are still in flight.
+    pub received_by_actor: Vec<(u32, u64)>,
+}
+
+impl Pace {
+    /// Whether an actor that has sent `sent` steps in total must pause: the learner's count plus
+    /// this actor's steps in flight reach the allowance.
+    pub fn holds_back(&self, actor: u32, sent: u64) -> bool {
+        let received = self.received_by_actor.iter().find(|(a, _)| *a == actor).map_or(0, |(_, n)| *n);
+        self.env_steps_received + sent.saturating_sub(received) >= self.env_steps_allowed
+    }
 }
 
 impl Message for Pace {
@@ -234,7 +245,12 @@ mod tests {
         assert_eq!(decode::<RewardedBatch>(&encode(&r)).unwrap(), r);
         let p = PolicyWeights { run: "r".into(), version: 3, learner_step: 100, safetensors: vec![1, 2, 3] };
         assert_eq!(decode::<PolicyWeights>(&encode(&p)).unwrap(), p);
-        let pace = Pace { env_steps_received: 5, env_steps_allowed: 9, learner_step: 1 };
+        let pace = Pace {
+            env_steps_received: 5,
+            env_steps_allowed: 9,
+            learner_step: 1,
+            received_by_actor: vec![(0, 5)],
+        };
         assert_eq!(decode::<Pace>(&encode(&pace)).unwrap(), pace);
         assert_eq!(b_accessors(), (vec![3.0, 4.0, 5.0], vec![-2.0, -3.0], 15));
     }
@@ -309,6 +325,20 @@ mod tests {
         );
         let p = PolicyWeights { run: "r".into(), version: 0, learner_step: 0, safetensors: vec![1] };
         assert!(decode::<PolicyWeights>(&encode(&p)).is_err());
+    }
+
+    #[test]
+    fn pace_counts_only_the_actors_own_steps_in_flight() {
+        let pace = Pace {
+            env_steps_received: 100,
+            env_steps_allowed: 150,
+            learner_step: 0,
+            received_by_actor: vec![(1, 60), (2, 40)],
+        };
+        assert!(!pace.holds_back(1, 100), "40 in flight: 140 < 150");
+        assert!(pace.holds_back(1, 110), "50 in flight: 150 >= 150");
+        assert!(pace.holds_back(3, 50), "an actor the learner has not heard of has all its steps in flight");
+        assert!(!pace.holds_back(2, 10), "fewer sent than received (a restart) counts as none in flight");
     }
 
     #[test]

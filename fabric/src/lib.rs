@@ -1,0 +1,16 @@
+//! cemd's Zenoh fabric: how every cemd binary opens its session, publishes and subscribes.
+//!
+//! - [`session`]: `--connect`, `--listen`, `--mode`, `--zenoh-config`, multicast scouting off unless asked.
+//! - [`channel`]: publishers with Block congestion control, subscribers whose callbacks only enqueue.
+//! - [`counters`]: received / decoded / dropped counts, published as metrics.
+//! - [`signals`]: SIGINT / SIGTERM to a stop flag.
+
+pub mod channel;
+pub mod counters;
+pub mod session;
+pub mod signals;
+
+pub use channel::{Inbox, Outbox};
+pub use counters::Counters;
+pub use session::{open_session, FabricError, ZenohArgs};
+pub use signals::stop_flag;

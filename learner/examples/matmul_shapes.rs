@@ -38,7 +38,9 @@ fn main() -> candle_core::Result<()> {
     let w3 = Tensor::randn(0f32, 1., (2, h, 1), d)?;
     time("fwd out [2,256,256]x[2,256,1]", 2.0 * 2.0 * (b * h) as f64, || x2.matmul(&w3).unwrap());
     let dq = Tensor::randn(0f32, 1., (2, b, 1), d)?;
-    time("dX out dq x W3^T [2,256,1]x[2,1,256]", 2.0 * 2.0 * (b * h) as f64, || dq.matmul(&w3.t().unwrap()).unwrap());
+    time("dX out dq x W3^T [2,256,1]x[2,1,256]", 2.0 * 2.0 * (b * h) as f64, || {
+        dq.matmul(&w3.t().unwrap()).unwrap()
+    });
     let ones = Tensor::ones((1, 1, b), candle_core::DType::F32, d)?.broadcast_as((2, 1, b))?;
     time("db ones x dz [2,1,256]x[2,256,256]", 2.0 * 2.0 * (b * h) as f64, || ones.matmul(&x2).unwrap());
     Ok(())

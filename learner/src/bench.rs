@@ -78,7 +78,12 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
     }
     let seconds = start.elapsed().as_secs_f64();
     let cpu_seconds = process_cpu_seconds().zip(cpu_start).map(|(end, start)| end - start);
-    Ok(BenchReport { updates: opts.updates, seconds, updates_per_s: opts.updates as f64 / seconds, cpu_seconds })
+    Ok(BenchReport {
+        updates: opts.updates,
+        seconds,
+        updates_per_s: opts.updates as f64 / seconds,
+        cpu_seconds,
+    })
 }
 
 /// CPU seconds this process has used so far (all threads), from `/proc/self/stat`; `None` off Linux.

@@ -107,9 +107,7 @@ fn list_envs(json: bool) -> Result<()> {
     for info in &all {
         println!("{:<20} {:>4} {:>4}  {}", info.name, info.obs_dim, info.act_dim, info.description);
     }
-    println!(
-        "{:<20} {:>4} {:>4}  {}",
-        "mjcf:<path.xml>", "-", "-", "your own MJCF robot (see actor/assets/examples)"
-    );
+    let byo = "your own MJCF robot, e.g. mjcf:actor/assets/examples/crawler.xml?alive=0.5 (see envs::mjcf)";
+    println!("{:<20} {:>4} {:>4}  {byo}", "mjcf:<path.xml>", "-", "-");
     Ok(())
 }

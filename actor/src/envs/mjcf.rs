@@ -181,7 +181,7 @@ impl MjcfEnv {
                 (Some([lo, hi]), limited) if limited != Tristate::False => (lo as f32, hi as f32),
                 _ => (-1.0, 1.0),
             };
-            if !(lo < hi) {
+            if lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less) {
                 return Err(bad(format!("actuator `{label}` has an empty ctrlrange [{lo}, {hi}]")));
             }
             low.push(lo);
@@ -206,7 +206,7 @@ impl MjcfEnv {
         };
         let env =
             Self { spec, reward, robot, root_body, observed, motors, scene: None, steps: 0, done: true };
-        if !(env.robot.bodies[root_body].mass > 0.0) {
+        if env.robot.bodies[root_body].mass.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return Err(bad("the root body has no mass (give it geoms or an <inertial>)".into()));
         }
         // Build once now so a model that cannot be simulated fails at load, not mid-run.

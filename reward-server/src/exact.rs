@@ -101,14 +101,14 @@ struct Solver<'a> {
     col_pot: Vec<f64>,
     /// Per column, the rows with positive flow into it and the amount.
     flows: Vec<Vec<(usize, u64)>>,
-    // Dijkstra scratch.
+    // Dijkstra scratch. A settled column's tentative distance is -inf, so relaxations skip it
+    // without a branch; its settled distance lives in `done_cols`.
     col_dist: Vec<f64>,
-    col_pred: Vec<usize>,
-    col_done: Vec<bool>,
+    col_pred: Vec<u32>,
     row_dist: Vec<f64>,
     row_pred: Vec<usize>,
     row_seen: Vec<bool>,
-    done_cols: Vec<usize>,
+    done_cols: Vec<(usize, f64)>,
     seen_rows: Vec<usize>,
 }
 
@@ -132,7 +132,6 @@ impl<'a> Solver<'a> {
             flows: vec![Vec::new(); cols],
             col_dist: vec![0.0; cols],
             col_pred: vec![0; cols],
-            col_done: vec![false; cols],
             row_dist: vec![0.0; rows],
             row_pred: vec![0; rows],
             row_seen: vec![false; rows],
@@ -141,7 +140,23 @@ impl<'a> Solver<'a> {
         }
     }
 
-    fn solve(mut self) -> Transport {
+    fn solve(self) -> Transport {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the running CPU reports AVX2.
+            return unsafe { self.solve_avx2() };
+        }
+        self.solve_body()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn solve_avx2(self) -> Transport {
+        self.solve_body()
+    }
+
+    #[inline(always)]
+    fn solve_body(mut self) -> Transport {
         for source in 0..self.rows {
             while self.row_left[source] > 0 {
                 let sink = self.shortest_path(source);
@@ -161,23 +176,60 @@ impl<'a> Solver<'a> {
         Transport { value: value / scale, coupling }
     }
 
-    /// Scans row `i` reached at distance `dist`: relaxes its forward edges to unfinished columns.
+    /// Scans row `i` reached at distance `dist`: relaxes its forward edges to unsettled columns.
+    #[inline(always)]
     fn scan_row(&mut self, i: usize, dist: f64) {
         let base = dist + self.row_pot[i];
         let row = &self.cost[i * self.cols..(i + 1) * self.cols];
-        let columns = row.iter().zip(&self.col_pot).zip(&self.col_done);
-        for (((&c, &pot), &done), (dist, pred)) in
-            columns.zip(self.col_dist.iter_mut().zip(self.col_pred.iter_mut()))
+        let label = i as u32;
+        let columns = row.iter().zip(&self.col_pot);
+        for ((&c, &pot), (best, pred)) in columns.zip(self.col_dist.iter_mut().zip(self.col_pred.iter_mut()))
         {
             let d = base + c - pot;
-            if !done && d < *dist {
-                *dist = d;
-                *pred = i;
-            }
+            let shorter = d < *best;
+            *best = if shorter { d } else { *best };
+            *pred = if shorter { label } else { *pred };
         }
     }
 
+    /// The unsettled column with the smallest tentative distance (lowest index on ties).
+    #[inline(always)]
+    fn closest_column(&self) -> (usize, f64) {
+        const W: usize = 4;
+        let mut min = [f64::INFINITY; W];
+        let mut index = [usize::MAX; W];
+        let chunks = self.col_dist.chunks_exact(W);
+        let tail = chunks.remainder();
+        for (c, d) in chunks.enumerate() {
+            for l in 0..W {
+                let v = if d[l] == f64::NEG_INFINITY { f64::INFINITY } else { d[l] };
+                let lower = v < min[l];
+                min[l] = if lower { v } else { min[l] };
+                index[l] = if lower { c * W + l } else { index[l] };
+            }
+        }
+        let mut best = (usize::MAX, f64::INFINITY);
+        for l in 0..W {
+            if index[l] != usize::MAX && (min[l] < best.1 || (min[l] == best.1 && index[l] < best.0)) {
+                best = (index[l], min[l]);
+            }
+        }
+        let offset = self.cols - tail.len();
+        for (k, &d) in tail.iter().enumerate() {
+            if d != f64::NEG_INFINITY && (d < best.1 || best.0 == usize::MAX) {
+                best = (offset + k, d);
+            }
+        }
+        if best.0 == usize::MAX {
+            // Every reachable distance is +inf only if costs overflowed; take any unsettled column.
+            let j = self.col_dist.iter().position(|&d| d != f64::NEG_INFINITY).unwrap_or(0);
+            best = (j, self.col_dist[j]);
+        }
+        best
+    }
+
     /// Dijkstra from row `source` to the nearest column with capacity left; updates the potentials.
+    #[inline(always)]
     fn shortest_path(&mut self, source: usize) -> usize {
         self.col_dist.iter_mut().for_each(|d| *d = f64::INFINITY);
         self.row_seen[source] = true;
@@ -185,18 +237,12 @@ impl<'a> Solver<'a> {
         self.seen_rows.push(source);
         self.scan_row(source, 0.0);
         let (sink, delta) = loop {
-            let mut best = (usize::MAX, f64::INFINITY);
-            for j in 0..self.cols {
-                if !self.col_done[j] && (self.col_dist[j] < best.1 || best.0 == usize::MAX) {
-                    best = (j, self.col_dist[j]);
-                }
-            }
-            let (j, dist) = best;
+            let (j, dist) = self.closest_column();
             if self.col_left[j] > 0 {
                 break (j, dist);
             }
-            self.col_done[j] = true;
-            self.done_cols.push(j);
+            self.col_dist[j] = f64::NEG_INFINITY;
+            self.done_cols.push((j, dist));
             for k in 0..self.flows[j].len() {
                 let i = self.flows[j][k].0;
                 if !self.row_seen[i] {
@@ -209,9 +255,8 @@ impl<'a> Solver<'a> {
             }
         };
         // Johnson's update, shifted by -delta so that only the nodes settled before the sink move.
-        for &j in &self.done_cols {
-            self.col_pot[j] += self.col_dist[j] - delta;
-            self.col_done[j] = false;
+        for &(j, dist) in &self.done_cols {
+            self.col_pot[j] += dist - delta;
         }
         for &i in &self.seen_rows {
             self.row_pot[i] += self.row_dist[i] - delta;
@@ -222,16 +267,18 @@ impl<'a> Solver<'a> {
         sink
     }
 
+    #[inline(always)]
     fn flow_index(&self, row: usize, col: usize) -> usize {
         self.flows[col].iter().position(|&(i, _)| i == row).unwrap_or(usize::MAX)
     }
 
     /// Pushes the bottleneck amount along the path found to `sink`.
+    #[inline(always)]
     fn augment(&mut self, source: usize, sink: usize) {
         let mut amount = self.row_left[source].min(self.col_left[sink]);
         let mut col = sink;
         loop {
-            let row = self.col_pred[col];
+            let row = self.col_pred[col] as usize;
             if row == source {
                 break;
             }
@@ -241,7 +288,7 @@ impl<'a> Solver<'a> {
         }
         let mut col = sink;
         loop {
-            let row = self.col_pred[col];
+            let row = self.col_pred[col] as usize;
             match self.flow_index(row, col) {
                 usize::MAX => self.flows[col].push((row, amount)),
                 k => self.flows[col][k].1 += amount,

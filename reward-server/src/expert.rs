@@ -58,6 +58,8 @@ pub struct ExpertSet {
     max_abs_coordinate: f64,
     /// Which demonstration episodes were picked, in pooling order.
     episodes: Vec<usize>,
+    /// The subsampling offset drawn for each picked episode.
+    offsets: Vec<usize>,
 }
 
 /// Lanes of the distance scan; the padded atom count is a multiple of this.
@@ -83,9 +85,11 @@ impl ExpertSet {
 
         let dim = if config.state_only { demos.obs_dim } else { demos.obs_dim + demos.act_dim };
         let mut raw = Vec::new();
+        let mut offsets = Vec::with_capacity(order.len());
         for &episode in &order {
             let steps = demos.episode_range(episode);
             let offset = rng.random_range(0..config.subsample.min(steps.len()));
+            offsets.push(offset);
             for t in steps.skip(offset).step_by(config.subsample) {
                 raw.extend(demos.observation(t).iter().map(|&v| f64::from(v)));
                 if !config.state_only {
@@ -109,6 +113,7 @@ impl ExpertSet {
             padded_len: len.div_ceil(LANES) * LANES,
             max_abs_coordinate: 0.0,
             episodes: order,
+            offsets,
         };
         let mut atoms = raw;
         for atom in atoms.chunks_exact_mut(dim) {
@@ -122,7 +127,7 @@ impl ExpertSet {
             }
         }
         set.atoms = atoms;
-        tracing::debug!(atoms = len, dim, episodes = ?set.episodes, "expert set built");
+        tracing::debug!(atoms = len, dim, episodes = ?set.episodes, offsets = ?set.offsets, "expert set built");
         Ok(set)
     }
 
@@ -164,6 +169,11 @@ impl ExpertSet {
     /// Demonstration episodes used, in pooling order.
     pub fn episodes(&self) -> &[usize] {
         &self.episodes
+    }
+
+    /// The subsampling offset of each episode in [`Self::episodes`].
+    pub fn offsets(&self) -> &[usize] {
+        &self.offsets
     }
 
     /// Standardised atom `j` (f64).

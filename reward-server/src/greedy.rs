@@ -6,7 +6,8 @@
 //!   remaining mass is filled and closed, otherwise it takes the rest and the step ends;
 //! - lower-bound cost `e_LB = w * min_j d(x, y_j)`: all mass to the nearest atom, capacities ignored.
 //!
-//! Ties between holes at the same distance go to the lowest atom index (numpy's `argmin` in PWIL).
+//! Ties between holes at the same distance (equal up to a relative 1e-12, so that rounding does not
+//! decide) go to the lowest atom index, as numpy's `argmin` does in PWIL.
 //!
 //! **When capacity runs out.** With PWIL's `mass_epsilon` T atoms use `1 - T * mass_epsilon` of the unit
 //! expert capacity, so a horizon-long episode never exhausts it. An episode longer than T (or
@@ -139,16 +140,40 @@ impl StreamRewarder {
     }
 
     fn step_standardized(&mut self) -> StepReward {
+        #[cfg(target_arch = "x86_64")]
+        if self.use_avx2 {
+            // SAFETY: `use_avx2` is true only when the running CPU reports AVX2 and FMA.
+            return unsafe { self.step_avx2() };
+        }
+        self.step_body::<false>()
+    }
+
+    /// The whole step compiled for AVX2 + FMA (FMA only where `mul_add` is written: the f32 scan).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn step_avx2(&mut self) -> StepReward {
+        self.step_body::<true>()
+    }
+
+    #[inline(always)]
+    fn step_body<const FMA: bool>(&mut self) -> StepReward {
         let experts = Arc::clone(&self.experts);
         let n = experts.len();
         for (a32, &a64) in self.atom32.iter_mut().zip(&self.atom64) {
             *a32 = a64 as f32;
         }
-        squared_distances(&experts, &self.atom32, &mut self.dist2, self.use_avx2);
+        squared_distances_body::<FMA>(
+            experts.atoms_by_dim(),
+            experts.padded_len(),
+            &self.atom32,
+            &mut self.dist2,
+        );
+        // Padding atoms are zeros, not experts: keep them out of every minimum.
+        self.dist2[n..].iter_mut().for_each(|d| *d = f32::INFINITY);
         let bound = ScanBound::new(&experts, &self.atom64);
-        let (min_all, min_open) = minima(&self.dist2[..n], &self.closed[..n]);
+        let (all, open) = scan_nearest::<FMA>(&self.dist2, &self.closed, true);
 
-        let (nearest, nearest_distance) = self.nearest_exact(&bound, min_all, false);
+        let (nearest, nearest_distance) = self.resolve(&bound, all, false);
         let lb_cost = self.mass * nearest_distance;
 
         let mut left = self.mass;
@@ -157,7 +182,7 @@ impl StreamRewarder {
             let (mut hole, mut distance) = if self.closed[nearest] == 0.0 {
                 (nearest, nearest_distance)
             } else {
-                self.nearest_exact(&bound, min_open, true)
+                self.resolve(&bound, open, true)
             };
             loop {
                 let capacity = self.capacity[hole];
@@ -170,8 +195,8 @@ impl StreamRewarder {
                     if left <= 0.0 || self.open == 0 {
                         break;
                     }
-                    let (_, min_open) = minima(&self.dist2[..n], &self.closed[..n]);
-                    (hole, distance) = self.nearest_exact(&bound, min_open, true);
+                    let (_, open) = scan_nearest::<FMA>(&self.dist2, &self.closed, false);
+                    (hole, distance) = self.resolve(&bound, open, true);
                 } else {
                     cost += left * distance;
                     self.capacity[hole] -= left;
@@ -199,16 +224,21 @@ impl StreamRewarder {
         }
     }
 
-    /// Among holes (open ones only if `open_only`) whose scanned squared distance is within the
-    /// rounding bound of `min2`, the one nearest in f64 (lowest index on ties) and its distance.
-    fn nearest_exact(&self, bound: &ScanBound, min2: f32, open_only: bool) -> (usize, f64) {
-        let threshold = bound.threshold(min2);
+    /// The f64-nearest hole (open ones only if `open_only`) and its distance, from the scan's result:
+    /// when no other hole is within the scan's rounding bound, the scan's argmin is it.
+    #[inline(always)]
+    fn resolve(&self, bound: &ScanBound, scan: ScanMin, open_only: bool) -> (usize, f64) {
+        let threshold = bound.threshold(scan.min);
+        if scan.second > threshold {
+            return (scan.index, exact_distance(self.experts.atom(scan.index), &self.atom64));
+        }
         let mut best = (usize::MAX, f64::INFINITY);
         for (j, (&d2, &closed)) in self.dist2.iter().zip(&self.closed).take(self.experts.len()).enumerate() {
             let d2 = if open_only { d2 + closed } else { d2 };
             if d2 <= threshold {
                 let distance = exact_distance(self.experts.atom(j), &self.atom64);
-                if distance < best.1 || best.0 == usize::MAX {
+                // Distances equal up to rounding are a tie: the lower index (scanned first) keeps it.
+                if best.0 == usize::MAX || distance < best.1 - TIE_TOLERANCE * best.1 {
                     best = (j, distance);
                 }
             }
@@ -217,6 +247,144 @@ impl StreamRewarder {
     }
 }
 
+/// Smallest scanned squared distance, its index, and the second smallest value.
+#[derive(Debug, Clone, Copy)]
+struct ScanMin {
+    min: f32,
+    second: f32,
+    index: usize,
+}
+
+/// Per-lane running minimum, argmin and second minimum.
+#[derive(Clone, Copy)]
+struct LaneMin {
+    min: [f32; LANES],
+    second: [f32; LANES],
+    index: [u32; LANES],
+}
+
+impl LaneMin {
+    const EMPTY: Self =
+        Self { min: [f32::INFINITY; LANES], second: [f32::INFINITY; LANES], index: [0; LANES] };
+
+    #[inline(always)]
+    fn push(&mut self, values: &[f32], base: u32) {
+        for l in 0..LANES {
+            let v = values[l];
+            let lower = v < self.min[l];
+            self.second[l] = if lower {
+                self.min[l]
+            } else if v < self.second[l] {
+                v
+            } else {
+                self.second[l]
+            };
+            self.index[l] = if lower { base + l as u32 } else { self.index[l] };
+            self.min[l] = if lower { v } else { self.min[l] };
+        }
+    }
+
+    #[inline(always)]
+    fn finish(&self) -> ScanMin {
+        let mut best = 0;
+        for l in 1..LANES {
+            if self.min[l] < self.min[best]
+                || (self.min[l] == self.min[best] && self.index[l] < self.index[best])
+            {
+                best = l;
+            }
+        }
+        let mut second = self.second[best];
+        for l in (0..LANES).filter(|&l| l != best) {
+            second = second.min(self.min[l]);
+        }
+        ScanMin { min: self.min[best], second, index: self.index[best] as usize }
+    }
+}
+
+/// One pass over the scanned distances: the nearest of all holes (if `with_all`) and of open holes.
+/// `AVX2` is true only inside the AVX2 step (where the CPU has been checked).
+#[inline(always)]
+fn scan_nearest<const AVX2: bool>(dist2: &[f32], closed: &[f32], with_all: bool) -> (ScanMin, ScanMin) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX2 {
+        // SAFETY: only instantiated with AVX2 = true from `step_avx2`, which requires AVX2.
+        return unsafe { scan_nearest_avx2(dist2, closed, with_all) };
+    }
+    scan_nearest_portable(dist2, closed, with_all)
+}
+
+/// [`scan_nearest`] with explicit AVX2 blends (the portable loop does not vectorise reliably).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn scan_nearest_avx2(dist2: &[f32], closed: &[f32], with_all: bool) -> (ScanMin, ScanMin) {
+    use std::arch::x86_64::*;
+    struct Acc {
+        min: __m256,
+        second: __m256,
+        index: __m256i,
+    }
+    #[inline(always)]
+    unsafe fn push(acc: &mut Acc, v: __m256, index: __m256i) {
+        let lower = _mm256_cmp_ps::<_CMP_LT_OQ>(v, acc.min);
+        acc.second = _mm256_blendv_ps(_mm256_min_ps(acc.second, v), acc.min, lower);
+        acc.index = _mm256_castps_si256(_mm256_blendv_ps(
+            _mm256_castsi256_ps(acc.index),
+            _mm256_castsi256_ps(index),
+            lower,
+        ));
+        acc.min = _mm256_blendv_ps(acc.min, v, lower);
+    }
+    #[inline(always)]
+    unsafe fn lanes(acc: &Acc) -> LaneMin {
+        let mut out = LaneMin::EMPTY;
+        _mm256_storeu_ps(out.min.as_mut_ptr(), acc.min);
+        _mm256_storeu_ps(out.second.as_mut_ptr(), acc.second);
+        _mm256_storeu_si256(out.index.as_mut_ptr().cast(), acc.index);
+        out
+    }
+    let empty = || Acc {
+        min: _mm256_set1_ps(f32::INFINITY),
+        second: _mm256_set1_ps(f32::INFINITY),
+        index: _mm256_setzero_si256(),
+    };
+    let (mut all, mut open) = (empty(), empty());
+    let mut index = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let step = _mm256_set1_epi32(LANES as i32);
+    let chunks = dist2.len().min(closed.len()) / LANES;
+    for c in 0..chunks {
+        let d = _mm256_loadu_ps(dist2.as_ptr().add(c * LANES));
+        if with_all {
+            push(&mut all, d, index);
+        }
+        let k = _mm256_loadu_ps(closed.as_ptr().add(c * LANES));
+        push(&mut open, _mm256_add_ps(d, k), index);
+        index = _mm256_add_epi32(index, step);
+    }
+    (lanes(&all).finish(), lanes(&open).finish())
+}
+
+#[inline(always)]
+fn scan_nearest_portable(dist2: &[f32], closed: &[f32], with_all: bool) -> (ScanMin, ScanMin) {
+    let mut all = LaneMin::EMPTY;
+    let mut open = LaneMin::EMPTY;
+    let mut masked = [0.0f32; LANES];
+    for (c, (d, k)) in dist2.chunks_exact(LANES).zip(closed.chunks_exact(LANES)).enumerate() {
+        let base = (c * LANES) as u32;
+        if with_all {
+            all.push(d, base);
+        }
+        for l in 0..LANES {
+            masked[l] = d[l] + k[l];
+        }
+        open.push(&masked, base);
+    }
+    (all.finish(), open.finish())
+}
+
+/// Relative difference below which two f64 distances count as a tie.
+const TIE_TOLERANCE: f64 = 1e-12;
+
 /// Bound on the f32 scan's error, so that no hole that is nearest in f64 is missed.
 struct ScanBound {
     absolute: f64,
@@ -224,6 +392,7 @@ struct ScanBound {
 }
 
 impl ScanBound {
+    #[inline(always)]
     fn new(experts: &ExpertSet, atom: &[f64]) -> Self {
         let dim = atom.len() as f64;
         let max_x = atom.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -237,6 +406,7 @@ impl ScanBound {
     }
 
     /// Squared scanned distance below which a hole might be the nearest.
+    #[inline(always)]
     fn threshold(&self, min2: f32) -> f32 {
         let d = f64::from(min2).sqrt() * (1.0 + self.relative) + 2.0 * self.absolute;
         (d * d * (1.0 + self.relative)) as f32
@@ -244,28 +414,9 @@ impl ScanBound {
 }
 
 /// Euclidean distance in f64.
+#[inline(always)]
 pub(crate) fn exact_distance(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
-}
-
-/// (min over all, min over open) of the scanned squared distances.
-fn minima(dist2: &[f32], closed: &[f32]) -> (f32, f32) {
-    let mut all = [f32::INFINITY; LANES];
-    let mut open = [f32::INFINITY; LANES];
-    let chunks = dist2.chunks_exact(LANES).zip(closed.chunks_exact(LANES));
-    for (d, c) in chunks {
-        for l in 0..LANES {
-            all[l] = if d[l] < all[l] { d[l] } else { all[l] };
-            let v = d[l] + c[l];
-            open[l] = if v < open[l] { v } else { open[l] };
-        }
-    }
-    let tail = dist2.len() / LANES * LANES;
-    for (d, c) in dist2[tail..].iter().zip(&closed[tail..]) {
-        all[0] = all[0].min(*d);
-        open[0] = open[0].min(d + c);
-    }
-    (all.iter().fold(f32::INFINITY, |m, &v| m.min(v)), open.iter().fold(f32::INFINITY, |m, &v| m.min(v)))
 }
 
 fn avx2_available() -> bool {
@@ -279,7 +430,8 @@ fn avx2_available() -> bool {
     }
 }
 
-/// Squared f32 distances from `atom` to every (padded) expert atom, into `out`.
+/// Squared f32 distances from `atom` to every (padded) expert atom, into `out` (tests: both paths).
+#[cfg(test)]
 fn squared_distances(experts: &ExpertSet, atom: &[f32], out: &mut [f32], use_avx2: bool) {
     #[cfg(target_arch = "x86_64")]
     if use_avx2 {
@@ -291,7 +443,7 @@ fn squared_distances(experts: &ExpertSet, atom: &[f32], out: &mut [f32], use_avx
     squared_distances_body::<false>(experts.atoms_by_dim(), experts.padded_len(), atom, out);
 }
 
-#[cfg(target_arch = "x86_64")]
+#[cfg(all(test, target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma")]
 fn squared_distances_avx2(by_dim: &[f32], padded: usize, atom: &[f32], out: &mut [f32]) {
     squared_distances_body::<true>(by_dim, padded, atom, out);

@@ -11,12 +11,15 @@ pub mod expert;
 pub mod greedy;
 pub mod reward;
 pub mod score;
+#[cfg(feature = "service")]
+pub mod service;
+pub mod streams;
 
 pub use exact::{exact_emd, exact_transport, EmdError, Transport};
 pub use expert::{ExpertConfig, ExpertSet};
 pub use greedy::{StepReward, StreamRewarder};
 pub use reward::RewardConfig;
-pub use score::{score, ScoreConfig, ScoreReport};
+pub use score::{score, score_with, ScoreConfig, ScoreReport};
 
 /// Errors of the reward computations.
 #[derive(Debug, thiserror::Error)]

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use cemd_proto::demos::Demonstrations;
-use cemd_reward_server::{score, ExpertConfig, RewardConfig, ScoreConfig};
+use std::sync::Arc;
+
+use cemd_reward_server::{score_with, ExpertConfig, ExpertSet, RewardConfig, ScoreConfig};
 use clap::{Args, Parser, Subcommand};
 
 #[derive(Parser)]
@@ -58,6 +60,10 @@ struct ScoreArgs {
     /// Print one JSON object (greedy_cost, lb_cost, r_g, r_ub, emd_greedy, emd_exact).
     #[arg(long)]
     json: bool,
+    /// Also write which demonstration episodes and subsampling offsets formed the expert set (JSON),
+    /// so that an independent implementation can rebuild the same set.
+    #[arg(long)]
+    expert_out: Option<PathBuf>,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -91,7 +97,18 @@ fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
     };
     let demos = Demonstrations::read_npz(&args.demos)?;
     let rollout = Demonstrations::read_npz(&args.rollout)?;
-    let report = score(&demos, &rollout, &config)
+    let experts = Arc::new(ExpertSet::build(&demos, &config.expert, config.seed)?);
+    if let Some(path) = &args.expert_out {
+        let description = serde_json::json!({
+            "episodes": experts.episodes(),
+            "offsets": experts.offsets(),
+            "atoms": experts.len(),
+            "dim": experts.dim(),
+        });
+        std::fs::write(path, description.to_string())
+            .with_context(|| format!("writing the expert set description to {}", path.display()))?;
+    }
+    let report = score_with(&experts, &rollout, &config.reward)
         .with_context(|| format!("scoring {} against {}", args.rollout.display(), args.demos.display()))?;
     if args.json {
         println!("{}", serde_json::to_string(&report)?);

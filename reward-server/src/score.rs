@@ -43,21 +43,29 @@ pub fn score(
     rollout: &Demonstrations,
     config: &ScoreConfig,
 ) -> Result<ScoreReport, RewardError> {
-    if (rollout.obs_dim, rollout.act_dim) != (demos.obs_dim, demos.act_dim) {
+    let experts = Arc::new(ExpertSet::build(demos, &config.expert, config.seed)?);
+    score_with(&experts, rollout, &config.reward)
+}
+
+/// Scores the first episode of `rollout` against an already built expert set.
+pub fn score_with(
+    experts: &Arc<ExpertSet>,
+    rollout: &Demonstrations,
+    reward: &RewardConfig,
+) -> Result<ScoreReport, RewardError> {
+    if (rollout.obs_dim, rollout.act_dim) != (experts.obs_dim(), experts.act_dim()) {
         return Err(RewardError::Config(format!(
             "rollout has obs_dim {} and act_dim {}, the demonstrations {} and {}",
-            rollout.obs_dim, rollout.act_dim, demos.obs_dim, demos.act_dim
+            rollout.obs_dim,
+            rollout.act_dim,
+            experts.obs_dim(),
+            experts.act_dim()
         )));
     }
-    let experts = Arc::new(ExpertSet::build(demos, &config.expert, config.seed)?);
-    let mut stream = StreamRewarder::new(Arc::clone(&experts), &config.reward)?;
+    let mut stream = StreamRewarder::new(Arc::clone(experts), reward)?;
     let steps = rollout.episode_range(0);
-    if steps.len() > config.reward.horizon {
-        tracing::warn!(
-            steps = steps.len(),
-            horizon = config.reward.horizon,
-            "episode is longer than the horizon"
-        );
+    if steps.len() > reward.horizon {
+        tracing::warn!(steps = steps.len(), horizon = reward.horizon, "episode is longer than the horizon");
     }
     let mut report = ScoreReport {
         greedy_cost: Vec::with_capacity(steps.len()),

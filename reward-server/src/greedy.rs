@@ -268,6 +268,7 @@ impl LaneMin {
         Self { min: [f32::INFINITY; LANES], second: [f32::INFINITY; LANES], index: [0; LANES] };
 
     #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lane-parallel arrays: one index reads best
     fn push(&mut self, values: &[f32], base: u32) {
         for l in 0..LANES {
             let v = values[l];

@@ -20,6 +20,22 @@ struct Cli {
 enum Command {
     /// Score a rollout's first episode offline against demonstrations.
     Score(ScoreArgs),
+    /// Exact EMD between all atoms ([observation, action] rows) of two NPZ files, as they are: no
+    /// subsampling, no standardisation. `--repeat` times it (for `bench/pot_emd.py`).
+    ExactEmd(ExactEmdArgs),
+}
+
+#[derive(Args)]
+struct ExactEmdArgs {
+    /// First atom set (NPZ in the demonstrations format; all episodes).
+    #[arg(long)]
+    agent: PathBuf,
+    /// Second atom set (NPZ in the demonstrations format; all episodes).
+    #[arg(long)]
+    expert: PathBuf,
+    /// Solve this many times and report the median and minimum wall time.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
 }
 
 #[derive(Args)]
@@ -76,7 +92,48 @@ fn main() -> anyhow::Result<()> {
         .init();
     match Cli::parse().command {
         Command::Score(args) => run_score(args),
+        Command::ExactEmd(args) => run_exact_emd(args),
     }
+}
+
+/// Rows `[observation, action]` of every step, in f64.
+fn atoms_of(demos: &Demonstrations) -> Vec<f64> {
+    (0..demos.num_steps())
+        .flat_map(|t| demos.observation(t).iter().chain(demos.action(t)).map(|&v| f64::from(v)))
+        .collect()
+}
+
+fn run_exact_emd(args: ExactEmdArgs) -> anyhow::Result<()> {
+    let agent = Demonstrations::read_npz(&args.agent)?;
+    let expert = Demonstrations::read_npz(&args.expert)?;
+    let dim = agent.obs_dim + agent.act_dim;
+    anyhow::ensure!(
+        dim == expert.obs_dim + expert.act_dim,
+        "atom dimensions differ: {} has {dim}, {} has {}",
+        args.agent.display(),
+        args.expert.display(),
+        expert.obs_dim + expert.act_dim
+    );
+    let (a, b) = (atoms_of(&agent), atoms_of(&expert));
+    let mut seconds = Vec::with_capacity(args.repeat.max(1));
+    let mut value = 0.0;
+    for _ in 0..args.repeat.max(1) {
+        let start = std::time::Instant::now();
+        value = cemd_reward_server::exact_emd(&a, &b, dim)?;
+        seconds.push(start.elapsed().as_secs_f64());
+    }
+    seconds.sort_by(f64::total_cmp);
+    let report = serde_json::json!({
+        "emd": value,
+        "agent_atoms": agent.num_steps(),
+        "expert_atoms": expert.num_steps(),
+        "dim": dim,
+        "repeat": seconds.len(),
+        "seconds_median": seconds[seconds.len() / 2],
+        "seconds_min": seconds[0],
+    });
+    println!("{report}");
+    Ok(())
 }
 
 fn run_score(args: ScoreArgs) -> anyhow::Result<()> {

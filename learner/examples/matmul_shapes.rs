@@ -8,11 +8,26 @@ fn time(name: &str, flops: f64, f: impl Fn() -> Tensor) {
     }
     let n = 200;
     let t = Instant::now();
+    let c = cpu_ns();
     for _ in 0..n {
         f();
     }
     let s = t.elapsed().as_secs_f64() / n as f64;
-    println!("{name:50} {:8.1} us {:6.1} GFLOP/s", s * 1e6, flops / s / 1e9);
+    let cs = (cpu_ns() - c) as f64 * 1e-9 / n as f64;
+    println!(
+        "{name:50} {:8.1} us wall {:6.1} GFLOP/s; {:6.1} GFLOP/s per thread-cpu-s",
+        s * 1e6,
+        flops / s / 1e9,
+        flops / cs / 1e9
+    );
+}
+
+/// This thread's CPU time in ns (from /proc/thread-self/schedstat), so figures survive a loaded machine.
+fn cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
 }
 
 fn main() -> candle_core::Result<()> {
@@ -25,6 +40,11 @@ fn main() -> candle_core::Result<()> {
     let w2 = Tensor::randn(0f32, 1., (2, h, h), d)?;
     let f = 2.0 * (b * h * h) as f64;
     time("fwd [1,256,256]x[1,256,256]", f, || x.matmul(&w).unwrap());
+    use cemd_learner::matmul::matmul;
+    time("avx512 fwd [1,256,256]x[1,256,256]", f, || matmul(&x, &w).unwrap());
+    time("avx512 fwd [2,256,256]x[2,256,256]", 2.0 * f, || matmul(&x2, &w2).unwrap());
+    time("avx512 dW x^T(view) dz [2]", 2.0 * f, || matmul(&x2.t().unwrap(), &x2).unwrap());
+    time("avx512 dX dz W^T(view) [2]", 2.0 * f, || matmul(&x2, &w2.t().unwrap()).unwrap());
     time("fwd [2,256,256]x[2,256,256]", 2.0 * f, || x2.matmul(&w2).unwrap());
     time("fwd [1,512,256]x[1,256,256]", 2.0 * f, || x512.matmul(&w).unwrap());
     time("dW x^T(view) dz [2]", 2.0 * f, || x2.t().unwrap().matmul(&x2).unwrap());

@@ -5,6 +5,7 @@
 //! - [`loss`]: the CEMD critic loss (`L_g + lambda_ub L_gUB + lambda_lb L_LB`) and its gradient.
 //! - [`mlp`]: the actor / twin-critic MLPs with hand-written forward and backward passes.
 //! - [`kernels`]: fused CPU kernels (bias + activation, in-place Adam and Polyak updates).
+//! - [`matmul`]: the AVX-512 batched matmul the passes run on (candle's matmul elsewhere).
 //! - [`learner`]: [`Learner`], one TD3 update at a time.
 //! - [`metrics`]: per-window averages ([`UpdateMetrics`]).
 //! - [`checkpoint`]: save / resume.
@@ -18,9 +19,24 @@ pub mod config;
 pub mod kernels;
 pub mod learner;
 pub mod loss;
+pub mod matmul;
 pub mod metrics;
 pub mod mlp;
 pub mod replay;
+
+// The networked learner (`cemd-learner run`): rate limiter, evaluation, run directory, service loop.
+#[cfg(feature = "service")]
+pub mod evaluation;
+#[cfg(feature = "service")]
+pub mod plots;
+#[cfg(feature = "service")]
+pub mod rate_limiter;
+#[cfg(feature = "service")]
+pub mod run_dir;
+#[cfg(feature = "service")]
+pub mod service;
+#[cfg(feature = "service")]
+pub mod tensorboard;
 
 pub use config::{LearnerConfig, LossWeights, RewardSource, Variant};
 pub use learner::Learner;

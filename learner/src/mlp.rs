@@ -11,6 +11,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::kernels::{ActGrad, Activation, BiasAct};
+use crate::matmul::matmul;
 
 /// One dense layer of the group: weight `[G, in, out]`, bias `[G, 1, out]`.
 #[derive(Debug, Clone)]
@@ -108,7 +109,7 @@ impl MlpGroup {
         let mut inputs = Vec::with_capacity(self.layers.len());
         let mut outputs = Vec::with_capacity(self.layers.len());
         for (l, layer) in self.layers.iter().enumerate() {
-            let y = input.matmul(&layer.weight)?;
+            let y = matmul(&input, &layer.weight)?;
             y.inplace_op2(&layer.bias, &BiasAct(self.activation(l)))?;
             inputs.push(input);
             input = y.clone();
@@ -137,13 +138,13 @@ impl MlpGroup {
             let dz = &dy;
             if param_grads {
                 let x = &cache.inputs[l];
-                let dw = x.t()?.matmul(dz)?;
+                let dw = matmul(&x.t()?, dz)?;
                 let n = dz.dim(1)?;
-                let db = ones.narrow(2, 0, n)?.broadcast_as((self.groups, 1, n))?.matmul(dz)?;
+                let db = matmul(&ones.narrow(2, 0, n)?.broadcast_as((self.groups, 1, n))?, dz)?;
                 grads.push((dw, db));
             }
             if l > 0 || input_grad {
-                let prev = dz.matmul(&self.layers[l].weight.t()?)?;
+                let prev = matmul(dz, &self.layers[l].weight.t()?)?;
                 if l == 0 {
                     dx = Some(prev);
                 } else {

@@ -173,8 +173,12 @@ def run_case(binary, rng, case, tmp):
     }
     bounds_ok = all(lb <= g * (1 + 1e-12) for g, lb in zip(out["greedy_cost"], out["lb_cost"]))
     if rends[0] == p["horizon"]:
-        # A full-horizon greedy coupling moves mass 1 - T * 1e-6 and upper-bounds the exact EMD.
-        bounds_ok &= out["emd_exact"] * (1 - p["horizon"] * 1e-6) <= out["emd_greedy"] * (1 + 1e-9) + 1e-12
+        # A full-horizon greedy coupling upper-bounds the exact EMD, up to the mass it leaves
+        # unmoved (T * 1e-6 of 1 with PWIL's mass).
+        slack = 1 + 2 * p["horizon"] * 1e-6
+        if not out["emd_exact"] <= out["emd_greedy"] * slack + 1e-12:
+            print(f"  exact {out['emd_exact']} > greedy {out['emd_greedy']}")
+            bounds_ok = False
     return errors, bounds_ok, p, (m, n)
 
 

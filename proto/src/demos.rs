@@ -9,6 +9,9 @@
 //! | `episode_ends` | `[E]` | int64 (int32 accepted on read): exclusive cumulative end of each episode |
 //! | `rewards` (optional) | `[T]` | float32 (float64 accepted on read) |
 //!
+//! Values are held as `f32` ([`Demonstrations`], what every process exchanges) or, for exact offline
+//! scoring of float64 files, as `f64` ([`Demonstrations::read_npz_f64`]).
+//!
 //! Episode `i` covers steps `episode_ends[i-1]..episode_ends[i]` (the first starts at 0). Every
 //! episode is non-empty, `episode_ends` is strictly increasing and its last entry is `T`, and no value
 //! is NaN or infinite: [`Demonstrations::new`] and [`Demonstrations::read_npz`] refuse anything else
@@ -21,24 +24,45 @@ use std::path::Path;
 use npyz::npz::{NpzArchive, NpzWriter};
 use npyz::{Deserialize, NpyFile, Order, WriterBuilder};
 
+/// A value type the demonstrations can be held in: `f32` (the default) or `f64`.
+pub trait Scalar:
+    Copy + PartialEq + std::fmt::Debug + Into<f64> + Deserialize + npyz::AutoSerialize + 'static
+{
+    /// Converts (rounding to nearest for `f32`).
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Scalar for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Scalar for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
 /// Source name used in errors for demonstrations built in memory.
 const IN_MEMORY: &str = "<in memory>";
 
-/// A set of demonstration episodes, stored step-major (row `t` of each array is step `t`).
+/// A set of demonstration episodes, stored step-major (row `t` of each array is step `t`), with values
+/// of type `T` (`f32` unless asked otherwise).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Demonstrations {
+pub struct Demonstrations<T: Scalar = f32> {
     /// Length of one observation.
     pub obs_dim: usize,
     /// Length of one action (0 allowed: observation-only data).
     pub act_dim: usize,
     /// Row-major `T x obs_dim`.
-    pub observations: Vec<f32>,
+    pub observations: Vec<T>,
     /// Row-major `T x act_dim`.
-    pub actions: Vec<f32>,
+    pub actions: Vec<T>,
     /// Exclusive cumulative end index of each episode; strictly increasing, last entry `T`.
     pub episode_ends: Vec<usize>,
     /// Optional per-step environment reward, length `T`.
-    pub rewards: Option<Vec<f32>>,
+    pub rewards: Option<Vec<T>>,
 }
 
 /// A refused or unreadable demonstrations file: which file (or `<in memory>`) and what was wrong.
@@ -69,7 +93,7 @@ pub enum DemosProblem {
     #[error("episode {index} is empty (it ends where the previous one ends, at step {end})")]
     EmptyEpisode { index: usize, end: usize },
     #[error("array `{key}` holds a non-finite value ({value}) at step {step}")]
-    NonFinite { key: &'static str, step: usize, value: f32 },
+    NonFinite { key: &'static str, step: usize, value: f64 },
 }
 
 impl DemosError {
@@ -78,15 +102,29 @@ impl DemosError {
     }
 }
 
-impl Demonstrations {
+impl Demonstrations<f32> {
+    /// Reads and validates an NPZ file (float64 arrays are rounded to f32).
+    pub fn read_npz(path: impl AsRef<Path>) -> Result<Self, DemosError> {
+        Self::read_npz_as(path)
+    }
+}
+
+impl Demonstrations<f64> {
+    /// Reads and validates an NPZ file keeping f64 precision (float32 arrays convert exactly).
+    pub fn read_npz_f64(path: impl AsRef<Path>) -> Result<Self, DemosError> {
+        Self::read_npz_as(path)
+    }
+}
+
+impl<T: Scalar> Demonstrations<T> {
     /// Builds a validated set from row-major arrays; see the module docs for the rules.
     pub fn new(
         obs_dim: usize,
         act_dim: usize,
-        observations: Vec<f32>,
-        actions: Vec<f32>,
+        observations: Vec<T>,
+        actions: Vec<T>,
         episode_ends: Vec<usize>,
-        rewards: Option<Vec<f32>>,
+        rewards: Option<Vec<T>>,
     ) -> Result<Self, DemosError> {
         let demos = Self { obs_dim, act_dim, observations, actions, episode_ends, rewards };
         demos.validate().map_err(|problem| DemosError::new(IN_MEMORY, problem))?;
@@ -110,12 +148,12 @@ impl Demonstrations {
     }
 
     /// Observation of step `t` (length `obs_dim`).
-    pub fn observation(&self, t: usize) -> &[f32] {
+    pub fn observation(&self, t: usize) -> &[T] {
         &self.observations[t * self.obs_dim..(t + 1) * self.obs_dim]
     }
 
     /// Action of step `t` (length `act_dim`).
-    pub fn action(&self, t: usize) -> &[f32] {
+    pub fn action(&self, t: usize) -> &[T] {
         &self.actions[t * self.act_dim..(t + 1) * self.act_dim]
     }
 
@@ -156,8 +194,8 @@ impl Demonstrations {
         Ok(())
     }
 
-    /// Reads and validates an NPZ file.
-    pub fn read_npz(path: impl AsRef<Path>) -> Result<Self, DemosError> {
+    /// Reads and validates an NPZ file into values of type `T`.
+    pub fn read_npz_as(path: impl AsRef<Path>) -> Result<Self, DemosError> {
         let path = path.as_ref();
         let name = path.display().to_string();
         let fail = |problem| DemosError::new(name.clone(), problem);
@@ -192,7 +230,7 @@ impl Demonstrations {
         Ok(demos)
     }
 
-    /// Writes the set as an NPZ archive (float32 arrays, int64 `episode_ends`).
+    /// Writes the set as an NPZ archive (arrays of `T`: float32 for the default; int64 `episode_ends`).
     pub fn write_npz(&self, path: impl AsRef<Path>) -> Result<(), DemosError> {
         let path = path.as_ref();
         let fail = |e: io::Error| DemosError::new(path.display().to_string(), DemosProblem::Io(e));
@@ -236,10 +274,10 @@ fn validate_episode_ends(ends: &[usize], steps: usize) -> Result<(), DemosProble
     Ok(())
 }
 
-fn check_finite(key: &'static str, values: &[f32], row_len: usize) -> Result<(), DemosProblem> {
-    match values.iter().position(|v| !v.is_finite()) {
+fn check_finite<T: Scalar>(key: &'static str, values: &[T], row_len: usize) -> Result<(), DemosProblem> {
+    match values.iter().position(|&v| !v.into().is_finite()) {
         None => Ok(()),
-        Some(i) => Err(DemosProblem::NonFinite { key, step: i / row_len.max(1), value: values[i] }),
+        Some(i) => Err(DemosProblem::NonFinite { key, step: i / row_len.max(1), value: values[i].into() }),
     }
 }
 
@@ -282,21 +320,21 @@ fn read_as<T: Deserialize + Copy, R: io::Read>(
     Ok(Ok(values))
 }
 
-fn read_floats<R: io::Read + io::Seek>(
+fn read_floats<T: Scalar, R: io::Read + io::Seek>(
     archive: &mut NpzArchive<R>,
     key: &'static str,
     rank: usize,
-) -> Result<(Vec<u64>, Vec<f32>), DemosProblem> {
+) -> Result<(Vec<u64>, Vec<T>), DemosProblem> {
     const EXPECTED: &str = "float32 or float64";
     let array = open_array(archive, key, rank)?;
     let shape = array.shape().to_vec();
     let array = match read_as::<f32, _>(array)? {
-        Ok(values) => return Ok((shape, values)),
+        Ok(values) => return Ok((shape, values.into_iter().map(|v| T::from_f64(v.into())).collect())),
         Err(array) => array,
     };
     let dtype = array.dtype().descr();
     match read_as::<f64, _>(array)? {
-        Ok(values) => Ok((shape, values.into_iter().map(|v| v as f32).collect())),
+        Ok(values) => Ok((shape, values.into_iter().map(T::from_f64).collect())),
         Err(_) => Err(DemosProblem::WrongDtype { key, dtype, expected: EXPECTED }),
     }
 }
@@ -427,6 +465,23 @@ mod tests {
         assert_eq!(d.actions, vec![0.1f32, 0.2, 0.3]);
         assert_eq!(d.rewards, Some(vec![1.0, 2.0, 3.0]));
         assert_eq!(d.episode_ends, vec![1, 3]);
+    }
+
+    #[test]
+    fn read_npz_f64_keeps_float64_precision() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f64.npz");
+        let mut arrays = good_arrays();
+        let precise = 1.0 + 1e-12;
+        set(&mut arrays, "observations", Arr::F64(vec![3, 2], vec![precise, 1.0, 2.0, 3.0, 4.0, 5.0]));
+        write_raw(&path, &arrays);
+        let exact = Demonstrations::read_npz_f64(&path).unwrap();
+        assert_eq!(exact.observations[0], precise);
+        assert_eq!(exact.actions, vec![f64::from(0.1f32), f64::from(0.2f32), f64::from(0.3f32)]);
+        let rounded: Demonstrations = Demonstrations::read_npz(&path).unwrap();
+        assert_eq!(rounded.observations[0], 1.0f32);
+        let err = Demonstrations::<f64>::new(1, 0, vec![f64::NAN], vec![], vec![1], None).unwrap_err();
+        assert!(matches!(err.problem, DemosProblem::NonFinite { .. }));
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //!    dimension that is constant over the expert atoms keeps scale 1 (scikit-learn's guard, which PWIL
 //!    inherits).
 
-use cemd_proto::demos::Demonstrations;
+use cemd_proto::demos::{Demonstrations, Scalar};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -67,7 +67,11 @@ pub(crate) const LANES: usize = 8;
 
 impl ExpertSet {
     /// Builds the expert set from demonstrations; `seed` drives the episode shuffle and the offsets.
-    pub fn build(demos: &Demonstrations, config: &ExpertConfig, seed: u64) -> Result<Self, RewardError> {
+    pub fn build<T: Scalar>(
+        demos: &Demonstrations<T>,
+        config: &ExpertConfig,
+        seed: u64,
+    ) -> Result<Self, RewardError> {
         if config.subsample == 0 {
             return Err(RewardError::Config("subsample must be at least 1".into()));
         }
@@ -91,9 +95,9 @@ impl ExpertSet {
             let offset = rng.random_range(0..config.subsample.min(steps.len()));
             offsets.push(offset);
             for t in steps.skip(offset).step_by(config.subsample) {
-                raw.extend(demos.observation(t).iter().map(|&v| f64::from(v)));
+                raw.extend(demos.observation(t).iter().map(|&v| v.into()));
                 if !config.state_only {
-                    raw.extend(demos.action(t).iter().map(|&v| f64::from(v)));
+                    raw.extend(demos.action(t).iter().map(|&v| v.into()));
                 }
             }
         }
@@ -211,7 +215,7 @@ impl ExpertSet {
 
     /// Turns one raw `(observation, action)` into a standardised atom, written into `out` (length `dim`).
     /// The action must have `act_dim` values even in state-only mode (where it is ignored).
-    pub fn agent_atom(&self, obs: &[f32], action: &[f32], out: &mut [f64]) -> Result<(), RewardError> {
+    pub fn agent_atom<T: Scalar>(&self, obs: &[T], action: &[T], out: &mut [f64]) -> Result<(), RewardError> {
         if obs.len() != self.obs_dim {
             return Err(RewardError::Dimension {
                 what: "observation",
@@ -222,19 +226,24 @@ impl ExpertSet {
         if action.len() != self.act_dim {
             return Err(RewardError::Dimension { what: "action", expected: self.act_dim, got: action.len() });
         }
-        if let Some(v) = obs.iter().chain(action).find(|v| !v.is_finite()) {
+        if let Some(v) = obs.iter().chain(action).map(|&v| v.into()).find(|v: &f64| !v.is_finite()) {
             return Err(RewardError::NonFinite(format!("agent observation/action holds {v}")));
         }
         let parts = if self.state_only { &action[..0] } else { action };
         for (o, &v) in out.iter_mut().zip(obs.iter().chain(parts)) {
-            *o = f64::from(v);
+            *o = v.into();
         }
         self.standardize_in_place(out);
         Ok(())
     }
 
     /// Standardised atoms of `steps` agent steps (row-major observations and actions).
-    pub fn agent_atoms(&self, obs: &[f32], actions: &[f32], steps: usize) -> Result<Vec<f64>, RewardError> {
+    pub fn agent_atoms<T: Scalar>(
+        &self,
+        obs: &[T],
+        actions: &[T],
+        steps: usize,
+    ) -> Result<Vec<f64>, RewardError> {
         if obs.len() != steps * self.obs_dim || actions.len() != steps * self.act_dim {
             return Err(RewardError::Dimension {
                 what: "episode (observations + actions values)",
@@ -254,10 +263,10 @@ impl ExpertSet {
     /// The paper's "true EMD" (Table 2) of one agent episode against this set: exact optimal
     /// transport between uniform masses, in the standardised space, over all `steps` agent atoms
     /// (the agent episode is not subsampled).
-    pub fn exact_emd_of_episode(
+    pub fn exact_emd_of_episode<T: Scalar>(
         &self,
-        obs: &[f32],
-        actions: &[f32],
+        obs: &[T],
+        actions: &[T],
         steps: usize,
     ) -> Result<f64, RewardError> {
         let agent = self.agent_atoms(obs, actions, steps)?;

@@ -6,8 +6,8 @@
 //!   remaining mass is filled and closed, otherwise it takes the rest and the step ends;
 //! - lower-bound cost `e_LB = w * min_j d(x, y_j)`: all mass to the nearest atom, capacities ignored.
 //!
-//! Ties between holes at the same distance (equal up to a relative 1e-12, so that rounding does not
-//! decide) go to the lowest atom index, as numpy's `argmin` does in PWIL.
+//! Distances are summed in numpy's pairwise order, so they are bit-identical to PWIL's
+//! `np.linalg.norm`; holes at equal distance go to the lowest atom index, as numpy's `argmin` does.
 //!
 //! **When capacity runs out.** With PWIL's `mass_epsilon` T atoms use `1 - T * mass_epsilon` of the unit
 //! expert capacity, so a horizon-long episode never exhausts it. An episode longer than T (or
@@ -20,6 +20,8 @@
 //! re-measured in f64, so the choice and the cost are those of an f64 computation.
 
 use std::sync::Arc;
+
+use cemd_proto::demos::Scalar;
 
 use crate::expert::{ExpertSet, LANES};
 use crate::reward::{reward_of_cost, RewardConfig};
@@ -96,8 +98,8 @@ impl StreamRewarder {
         self.overflow_steps = 0;
     }
 
-    /// Scores one raw agent step (observation and action as the environment gives them).
-    pub fn step(&mut self, obs: &[f32], action: &[f32]) -> Result<StepReward, RewardError> {
+    /// Scores one raw agent step (observation and action as the environment gives them; f32 or f64).
+    pub fn step<T: Scalar>(&mut self, obs: &[T], action: &[T]) -> Result<StepReward, RewardError> {
         let experts = Arc::clone(&self.experts);
         experts.agent_atom(obs, action, &mut self.atom64)?;
         Ok(self.step_standardized())
@@ -237,8 +239,8 @@ impl StreamRewarder {
             let d2 = if open_only { d2 + closed } else { d2 };
             if d2 <= threshold {
                 let distance = exact_distance(self.experts.atom(j), &self.atom64);
-                // Distances equal up to rounding are a tie: the lower index (scanned first) keeps it.
-                if best.0 == usize::MAX || distance < best.1 - TIE_TOLERANCE * best.1 {
+                // Equal distances: the lower index (scanned first) keeps it, as numpy's argmin.
+                if best.0 == usize::MAX || distance < best.1 {
                     best = (j, distance);
                 }
             }
@@ -383,9 +385,6 @@ fn scan_nearest_portable(dist2: &[f32], closed: &[f32], with_all: bool) -> (Scan
     (all.finish(), open.finish())
 }
 
-/// Relative difference below which two f64 distances count as a tie.
-const TIE_TOLERANCE: f64 = 1e-12;
-
 /// Bound on the f32 scan's error, so that no hole that is nearest in f64 is missed.
 struct ScanBound {
     absolute: f64,
@@ -414,10 +413,39 @@ impl ScanBound {
     }
 }
 
-/// Euclidean distance in f64.
+/// Euclidean distance in f64, with the squares summed in numpy's pairwise order (what
+/// `np.add.reduce` does along a contiguous axis), so that it is bit-identical to PWIL's
+/// `np.linalg.norm(expert_atoms - agent_atom, axis=1)` and ties resolve as there.
 #[inline(always)]
 pub(crate) fn exact_distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+    pairwise_sum_of_squares(a, b).sqrt()
+}
+
+/// numpy's `pairwise_sum` of `(a - b)^2`: sequential below 8 values, 8 interleaved partial sums up
+/// to 128, halves (at a multiple of 8) above.
+fn pairwise_sum_of_squares(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let square = |i: usize| (a[i] - b[i]) * (a[i] - b[i]);
+    if n < 8 {
+        (0..n).fold(0.0, |sum, i| sum + square(i))
+    } else if n <= 128 {
+        let mut partial = [0.0; 8];
+        for (j, p) in partial.iter_mut().enumerate() {
+            *p = square(j);
+        }
+        let whole = n - n % 8;
+        for i in (8..whole).step_by(8) {
+            for (j, p) in partial.iter_mut().enumerate() {
+                *p += square(i + j);
+            }
+        }
+        let p = partial;
+        let sum = ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+        (whole..n).fold(sum, |sum, i| sum + square(i))
+    } else {
+        let half = n / 2 - (n / 2) % 8;
+        pairwise_sum_of_squares(&a[..half], &b[..half]) + pairwise_sum_of_squares(&a[half..n], &b[half..n])
+    }
 }
 
 fn avx2_available() -> bool {

@@ -97,15 +97,13 @@ fn main() -> anyhow::Result<()> {
 }
 
 /// Rows `[observation, action]` of every step, in f64.
-fn atoms_of(demos: &Demonstrations) -> Vec<f64> {
-    (0..demos.num_steps())
-        .flat_map(|t| demos.observation(t).iter().chain(demos.action(t)).map(|&v| f64::from(v)))
-        .collect()
+fn atoms_of(demos: &Demonstrations<f64>) -> Vec<f64> {
+    (0..demos.num_steps()).flat_map(|t| demos.observation(t).iter().chain(demos.action(t)).copied()).collect()
 }
 
 fn run_exact_emd(args: ExactEmdArgs) -> anyhow::Result<()> {
-    let agent = Demonstrations::read_npz(&args.agent)?;
-    let expert = Demonstrations::read_npz(&args.expert)?;
+    let agent = Demonstrations::read_npz_f64(&args.agent)?;
+    let expert = Demonstrations::read_npz_f64(&args.expert)?;
     let dim = agent.obs_dim + agent.act_dim;
     anyhow::ensure!(
         dim == expert.obs_dim + expert.act_dim,
@@ -152,8 +150,9 @@ fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
         },
         seed: args.seed,
     };
-    let demos = Demonstrations::read_npz(&args.demos)?;
-    let rollout = Demonstrations::read_npz(&args.rollout)?;
+    // f64: float64 files are scored at full precision (float32 ones convert exactly).
+    let demos = Demonstrations::read_npz_f64(&args.demos)?;
+    let rollout = Demonstrations::read_npz_f64(&args.rollout)?;
     let experts = Arc::new(ExpertSet::build(&demos, &config.expert, config.seed)?);
     if let Some(path) = &args.expert_out {
         let description = serde_json::json!({

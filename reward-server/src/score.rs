@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use cemd_proto::demos::Demonstrations;
+use cemd_proto::demos::{Demonstrations, Scalar};
 use serde::{Deserialize, Serialize};
 
 use crate::{ExpertConfig, ExpertSet, RewardConfig, RewardError, StreamRewarder};
@@ -38,9 +38,9 @@ pub struct ScoreReport {
 }
 
 /// Scores the first episode of `rollout` against the expert set built from `demos`.
-pub fn score(
-    demos: &Demonstrations,
-    rollout: &Demonstrations,
+pub fn score<T: Scalar>(
+    demos: &Demonstrations<T>,
+    rollout: &Demonstrations<T>,
     config: &ScoreConfig,
 ) -> Result<ScoreReport, RewardError> {
     let experts = Arc::new(ExpertSet::build(demos, &config.expert, config.seed)?);
@@ -48,9 +48,9 @@ pub fn score(
 }
 
 /// Scores the first episode of `rollout` against an already built expert set.
-pub fn score_with(
+pub fn score_with<T: Scalar>(
     experts: &Arc<ExpertSet>,
-    rollout: &Demonstrations,
+    rollout: &Demonstrations<T>,
     reward: &RewardConfig,
 ) -> Result<ScoreReport, RewardError> {
     if (rollout.obs_dim, rollout.act_dim) != (experts.obs_dim(), experts.act_dim()) {

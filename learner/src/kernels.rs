@@ -106,11 +106,8 @@ impl InplaceOp2 for ActGrad {
             return Err(candle_core::Error::Msg("act-grad: operand sizes differ".into()));
         }
         match self.0 {
-            Activation::Relu => dy.iter_mut().zip(y).for_each(|(d, y)| {
-                if *y <= 0.0 {
-                    *d = 0.0
-                }
-            }),
+            // An unconditional store of a select vectorises; a conditional store does not.
+            Activation::Relu => dy.iter_mut().zip(y).for_each(|(d, y)| *d = if *y > 0.0 { *d } else { 0.0 }),
             Activation::Identity => unreachable!("handled above"),
             // y = s tanh(z)  =>  dy/dz = s (1 - tanh^2) = s - y^2 / s.
             Activation::TanhScale(s) => dy.iter_mut().zip(y).for_each(|(d, y)| *d *= s - y * y / s),

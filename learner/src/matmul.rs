@@ -92,10 +92,11 @@ impl CustomOp2 for Avx512Matmul {
                 l2.dims()
             )));
         }
-        let mut out = vec![0f32; g * m * n];
         if g == 0 || m == 0 || k == 0 || n == 0 {
-            return Ok((CpuStorage::F32(out), Shape::from((g, m, n))));
+            return Ok((CpuStorage::F32(vec![0f32; g * m * n]), Shape::from((g, m, n))));
         }
+        // Every element is written exactly once by the panels below, so the buffer starts uninitialised.
+        let mut out: Vec<f32> = Vec::with_capacity(g * m * n);
         let (a, b) = (View::of(s1, l1)?, View::of(s2, l2)?);
         // Bounds: the furthest element each view touches must lie inside its storage.
         for (v, (rows, cols)) in [(a, (m, k)), (b, (k, n))] {
@@ -107,7 +108,7 @@ impl CustomOp2 for Avx512Matmul {
         {
             let panels = n.div_ceil(NR);
             let items = g * panels;
-            let out_ptr = OutPtr(out.as_mut_ptr());
+            let out_ptr = OutPtr(out.spare_capacity_mut().as_mut_ptr().cast::<f32>());
             let work = |range: std::ops::Range<usize>| {
                 let mut packed = vec![0f32; k * NR];
                 for item in range {
@@ -137,6 +138,8 @@ impl CustomOp2 for Avx512Matmul {
                 });
             }
         }
+        // SAFETY: the panels of every group cover all `g * m * n` outputs (rows 0..m, columns 0..n).
+        unsafe { out.set_len(g * m * n) };
         Ok((CpuStorage::F32(out), Shape::from((g, m, n))))
     }
 }
@@ -160,8 +163,13 @@ unsafe fn panel(
     for kk in 0..k {
         let row = &mut packed[kk * NR..(kk + 1) * NR];
         let src = b_base + kk * b.sr;
-        for (jj, v) in row.iter_mut().enumerate() {
-            *v = if jj < cols { b.data[src + jj * b.sc] } else { 0.0 };
+        if b.sc == 1 {
+            row[..cols].copy_from_slice(&b.data[src..src + cols]);
+            row[cols..].fill(0.0);
+        } else {
+            for (jj, v) in row.iter_mut().enumerate() {
+                *v = if jj < cols { b.data[src + jj * b.sc] } else { 0.0 };
+            }
         }
     }
     let a_base = a.off + gi * a.sg;

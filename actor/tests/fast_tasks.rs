@@ -228,13 +228,19 @@ fn energy_pumping_swings_the_pole_up_within_the_horizon() {
     let mut env = CartPole::swing_up(SwingUpReward::default());
     let mut observation = env.reset(4);
     let mut best_cos = -1.0f32;
-    for _ in 0..SWINGUP_HORIZON {
+    let mut first_upright = None;
+    for step in 0..SWINGUP_HORIZON {
         let (x, cos, th_dot) = (observation[0], observation[2], observation[4]);
         let pump = if th_dot * cos >= 0.0 { -1.0 } else { 1.0 };
         let action = (pump - 0.5 * x).clamp(-1.0, 1.0);
         let result = env.step(&[action]).unwrap();
         observation = result.observation;
         best_cos = best_cos.max(observation[2]);
+        if observation[2] > 0.95 && first_upright.is_none() {
+            first_upright = Some(step);
+        }
     }
     assert!(best_cos > 0.95, "the pole never got upright (best cos th = {best_cos})");
+    // About 70 steps here, which leaves most of the 250-step episode for balancing.
+    assert!(first_upright.is_some_and(|s| s < 150), "upright only at step {first_upright:?}");
 }

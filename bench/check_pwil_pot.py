@@ -173,11 +173,11 @@ def run_case(binary, rng, case, tmp):
     }
     bounds_ok = all(lb <= g * (1 + 1e-12) for g, lb in zip(out["greedy_cost"], out["lb_cost"]))
     if rends[0] == p["horizon"]:
-        # A full-horizon greedy coupling upper-bounds the exact EMD, up to the mass it leaves
-        # unmoved (T * 1e-6 of 1 with PWIL's mass).
-        slack = 1 + 2 * p["horizon"] * 1e-6
-        if not out["emd_exact"] <= out["emd_greedy"] * slack + 1e-12:
-            print(f"  exact {out['emd_exact']} > greedy {out['emd_greedy']}")
+        # A full-horizon greedy coupling moves all but T * 1e-6 of the mass; completing it costs at
+        # most that deficit times the largest distance, and the result bounds the exact EMD.
+        deficit = p["horizon"] * 1e-6
+        if not out["emd_exact"] <= out["emd_greedy"] + deficit * cost.max() + 1e-12:
+            print(f"  exact {out['emd_exact']} > greedy {out['emd_greedy']} + deficit")
             bounds_ok = False
     return errors, bounds_ok, p, (m, n)
 

@@ -15,6 +15,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::greedy::pairwise_sum;
 use crate::RewardError;
 
 /// How demonstrations become the expert set.
@@ -275,22 +276,23 @@ impl ExpertSet {
 }
 
 /// Per-dimension mean and std (ddof 0) of row-major atoms; a constant dimension gets scale 1.
+/// Sums run in numpy's order (`np.mean(axis=0)`, `np.std(axis=0)`): row by row, except for a single
+/// column, which numpy reduces pairwise as a contiguous axis.
 fn mean_and_scale(atoms: &[f64], dim: usize) -> (Vec<f64>, Vec<f64>) {
-    let n = (atoms.len() / dim) as f64;
-    let mut mean = vec![0.0; dim];
-    for atom in atoms.chunks_exact(dim) {
-        mean.iter_mut().zip(atom).for_each(|(m, v)| *m += v);
-    }
-    mean.iter_mut().for_each(|m| *m /= n);
-    let mut var = vec![0.0; dim];
-    for atom in atoms.chunks_exact(dim) {
-        var.iter_mut().zip(atom).zip(&mean).for_each(|((s, v), m)| *s += (v - m) * (v - m));
-    }
-    let scale = var
-        .iter()
-        .zip(&mean)
-        .map(|(s, m)| {
-            let var = s / n;
+    let rows = atoms.len() / dim;
+    let n = rows as f64;
+    let column_sum = |k: usize, term: &dyn Fn(f64) -> f64| {
+        if dim == 1 {
+            pairwise_sum(rows, &|i| term(atoms[i]))
+        } else {
+            (0..rows).fold(0.0, |sum, i| sum + term(atoms[i * dim + k]))
+        }
+    };
+    let mean: Vec<f64> = (0..dim).map(|k| column_sum(k, &|v| v) / n).collect();
+    let scale = (0..dim)
+        .map(|k| {
+            let m = mean[k];
+            let var = column_sum(k, &|v| (v - m) * (v - m)) / n;
             // A constant column can show a variance of a few ulps of its mean: scikit-learn's bound.
             let constant_bound = (n * m.abs() * f64::EPSILON).powi(2);
             if var <= constant_bound {

@@ -421,30 +421,37 @@ pub(crate) fn exact_distance(a: &[f64], b: &[f64]) -> f64 {
     pairwise_sum_of_squares(a, b).sqrt()
 }
 
-/// numpy's `pairwise_sum` of `(a - b)^2`: sequential below 8 values, 8 interleaved partial sums up
-/// to 128, halves (at a multiple of 8) above.
+/// numpy's `pairwise_sum` of `(a - b)^2`.
 fn pairwise_sum_of_squares(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let square = |i: usize| (a[i] - b[i]) * (a[i] - b[i]);
+    pairwise_sum(a.len().min(b.len()), &|i| (a[i] - b[i]) * (a[i] - b[i]))
+}
+
+/// numpy's `pairwise_sum` of `term(0..n)` (how `np.add.reduce` sums along a contiguous axis):
+/// sequential below 8 terms, 8 interleaved partial sums up to 128, halves (at a multiple of 8) above.
+pub(crate) fn pairwise_sum(n: usize, term: &impl Fn(usize) -> f64) -> f64 {
+    pairwise_sum_range(0, n, term)
+}
+
+fn pairwise_sum_range(start: usize, n: usize, term: &impl Fn(usize) -> f64) -> f64 {
     if n < 8 {
-        (0..n).fold(0.0, |sum, i| sum + square(i))
+        (start..start + n).fold(0.0, |sum, i| sum + term(i))
     } else if n <= 128 {
         let mut partial = [0.0; 8];
         for (j, p) in partial.iter_mut().enumerate() {
-            *p = square(j);
+            *p = term(start + j);
         }
         let whole = n - n % 8;
         for i in (8..whole).step_by(8) {
             for (j, p) in partial.iter_mut().enumerate() {
-                *p += square(i + j);
+                *p += term(start + i + j);
             }
         }
         let p = partial;
         let sum = ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
-        (whole..n).fold(sum, |sum, i| sum + square(i))
+        (whole..n).fold(sum, |sum, i| sum + term(start + i))
     } else {
         let half = n / 2 - (n / 2) % 8;
-        pairwise_sum_of_squares(&a[..half], &b[..half]) + pairwise_sum_of_squares(&a[half..n], &b[half..n])
+        pairwise_sum_range(start, half, term) + pairwise_sum_range(start + half, n - half, term)
     }
 }
 

@@ -293,3 +293,25 @@ fn bad_actions_are_typed_errors() {
     let b = clipped.step(&[1.0, -1.0, 1.0]).expect("step");
     assert_eq!(a, b);
 }
+
+#[test]
+fn halfcheetah_springs_hold_its_legs_toward_the_build_pose() {
+    // Torso height after standing 200 steps with zero action, with and without the joint springs.
+    let stand = |robot: locomotion::model::Robot| {
+        let mut env = WalkerEnv::new(robot);
+        env.reset(0);
+        for _ in 0..200 {
+            env.step(&[0.0; 6]).expect("step");
+        }
+        let body = env.articulation().expect("episode");
+        let bend: f32 = (0..6).map(|j| body.joint_state(j).0.abs()).sum();
+        (body.part(0).translation().z, bend)
+    };
+    let sprung = locomotion::robot("halfcheetah").expect("halfcheetah");
+    let mut limp = sprung.clone();
+    limp.parts.iter_mut().filter_map(|p| p.hinge.as_mut()).for_each(|h| h.spring = None);
+    let ((z_sprung, bend_sprung), (z_limp, bend_limp)) = (stand(sprung), stand(limp));
+    eprintln!("sprung z {z_sprung} bend {bend_sprung}, limp z {z_limp} bend {bend_limp}");
+    assert!(z_sprung > z_limp + 0.05, "springs should keep it up: {z_sprung} vs {z_limp}");
+    assert!(bend_sprung < bend_limp, "springs should keep joints nearer 0: {bend_sprung} vs {bend_limp}");
+}

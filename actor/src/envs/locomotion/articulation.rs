@@ -1,9 +1,9 @@
 //! A [`Robot`] built in a rapier world: one body per part, one impulse hinge per joint, torques
 //! applied as equal and opposite torques on the two bodies of a hinge.
 //!
-//! Impulse joints rather than multibody joints: a Hopper-like chain steps at about 10k env steps/s
-//! with impulse joints against 4.2k with multibody ones (REFERENCE.md section 3; the suite's own
-//! figures are in BENCHMARKS.md), and the planar root is just a locked-axes torso.
+//! Impulse joints rather than multibody joints: the Hopper's chain steps 2.6x faster with them
+//! (`cargo bench -p cemd-actor --bench locomotion`, figures in BENCHMARKS.md; REFERENCE.md saw
+//! 10k vs 4.2k env steps/s), and the planar root is just a locked-axes torso.
 
 use super::model::{Robot, Root, Shape};
 use crate::env::Primitive;

@@ -98,16 +98,19 @@ fn main() -> Result<()> {
 }
 
 fn list_envs(json: bool) -> Result<()> {
+    use std::io::Write;
+    // Written through a locked handle so a closed pipe (`| head`) is an error, not a panic.
+    let mut out = std::io::stdout().lock();
     let all = envs::registry();
     if json {
-        println!("{}", serde_json::to_string_pretty(&all)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&all)?)?;
         return Ok(());
     }
-    println!("{:<20} {:>4} {:>4}  description", "name", "obs", "act");
+    writeln!(out, "{:<20} {:>4} {:>4}  description", "name", "obs", "act")?;
     for info in &all {
-        println!("{:<20} {:>4} {:>4}  {}", info.name, info.obs_dim, info.act_dim, info.description);
+        writeln!(out, "{:<20} {:>4} {:>4}  {}", info.name, info.obs_dim, info.act_dim, info.description)?;
     }
     let byo = "your own MJCF robot, e.g. mjcf:actor/assets/examples/crawler.xml?alive=0.5 (see envs::mjcf)";
-    println!("{:<20} {:>4} {:>4}  {byo}", "mjcf:<path.xml>", "-", "-");
+    writeln!(out, "{:<20} {:>4} {:>4}  {byo}", "mjcf:<path.xml>", "-", "-")?;
     Ok(())
 }

@@ -421,9 +421,30 @@ pub(crate) fn exact_distance(a: &[f64], b: &[f64]) -> f64 {
     pairwise_sum_of_squares(a, b).sqrt()
 }
 
-/// numpy's `pairwise_sum` of `(a - b)^2`.
+/// numpy's `pairwise_sum` of `(a - b)^2` (the general [`pairwise_sum`], unrolled so it vectorises).
+#[inline(always)]
 fn pairwise_sum_of_squares(a: &[f64], b: &[f64]) -> f64 {
-    pairwise_sum(a.len().min(b.len()), &|i| (a[i] - b[i]) * (a[i] - b[i]))
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    if n < 8 {
+        a.iter().zip(b).fold(0.0, |sum, (x, y)| sum + (x - y) * (x - y))
+    } else if n <= 128 {
+        // numpy seeds the partial sums with the first 8 terms; 0 + t == t, so starting at 0 is the same.
+        let mut p = [0.0; 8];
+        let (blocks_a, blocks_b) = (a.chunks_exact(8), b.chunks_exact(8));
+        let (rest_a, rest_b) = (blocks_a.remainder(), blocks_b.remainder());
+        for (x, y) in blocks_a.zip(blocks_b) {
+            for j in 0..8 {
+                let d = x[j] - y[j];
+                p[j] += d * d;
+            }
+        }
+        let sum = ((p[0] + p[1]) + (p[2] + p[3])) + ((p[4] + p[5]) + (p[6] + p[7]));
+        rest_a.iter().zip(rest_b).fold(sum, |sum, (x, y)| sum + (x - y) * (x - y))
+    } else {
+        let half = n / 2 - (n / 2) % 8;
+        pairwise_sum_of_squares(&a[..half], &b[..half]) + pairwise_sum_of_squares(&a[half..], &b[half..])
+    }
 }
 
 /// numpy's `pairwise_sum` of `term(0..n)` (how `np.add.reduce` sums along a contiguous axis):
@@ -735,6 +756,17 @@ mod tests {
             let exact = exact_distance(experts.atom(j), &x).powi(2);
             assert!((f64::from(a[j]) - exact).abs() < 1e-4 * (1.0 + exact));
             assert!((f64::from(b[j]) - exact).abs() < 1e-4 * (1.0 + exact));
+        }
+    }
+
+    #[test]
+    fn unrolled_and_general_pairwise_sums_agree_bitwise() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for n in [1, 7, 8, 9, 16, 61, 128, 129, 300] {
+            let a: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+            let b: Vec<f64> = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
+            let general = pairwise_sum(n, &|i| (a[i] - b[i]) * (a[i] - b[i]));
+            assert_eq!(pairwise_sum_of_squares(&a, &b).to_bits(), general.to_bits(), "n = {n}");
         }
     }
 

@@ -115,9 +115,13 @@ impl World {
         self.self_collision = enabled;
     }
 
-    /// A fixed body without a collider, to anchor a joint to the world (a rail, a pivot).
+    /// A body that never moves, without a collider, to anchor a joint to the world (a rail, a
+    /// pivot). It is a dynamic body with every axis locked rather than a fixed one: rapier 0.36
+    /// solves a joint to a fixed body on a slower path (the cart-pole stepped 2.4x faster this way,
+    /// BENCHMARKS.md).
     pub fn add_anchor(&mut self, position: Vector) -> RigidBodyHandle {
-        self.physics.bodies.insert(RigidBodyBuilder::fixed().translation(position))
+        let anchor = RigidBodyBuilder::dynamic().translation(position).locked_axes(LockedAxes::all());
+        self.physics.bodies.insert(anchor.can_sleep(false))
     }
 
     /// A dynamic capsule from `a` to `b` (world coordinates) with the given radius and density.

@@ -315,3 +315,70 @@ fn halfcheetah_springs_hold_its_legs_toward_the_build_pose() {
     assert!(z_sprung > z_limp + 0.05, "springs should keep it up: {z_sprung} vs {z_limp}");
     assert!(bend_sprung < bend_limp, "springs should keep joints nearer 0: {bend_sprung} vs {bend_limp}");
 }
+
+#[test]
+fn reward_terms_follow_pybullet_formulas_from_the_observation() {
+    for (name, _, act) in SUITE {
+        let mut env = env(name);
+        let scale = env.robot().electricity_scale;
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        env.reset(12);
+        for _ in 0..300 {
+            let action = random_action(&mut rng, act);
+            let result = env.step(&action).expect("step");
+            let obs = &result.observation;
+            let positions: Vec<f32> = (0..act).map(|j| obs[8 + 2 * j]).collect();
+            let speeds: Vec<f32> = (0..act).map(|j| obs[9 + 2 * j]).collect();
+            let terms = env.last_reward_terms();
+            if speeds.iter().all(|s| s.abs() < 5.0) {
+                let power = action.iter().zip(&speeds).map(|(a, s)| (a * s).abs()).sum::<f32>() / act as f32;
+                let stall = action.iter().map(|a| a * a).sum::<f32>() / act as f32;
+                let expected = scale * (-2.0 * power - 0.1 * stall);
+                assert!((terms.electricity - expected).abs() < 1e-4, "{name}: {terms:?} vs {expected}");
+            }
+            if positions.iter().all(|p| p.abs() < 5.0) {
+                let at_limit = positions.iter().filter(|p| p.abs() > 0.99).count();
+                assert_eq!(terms.joints_at_limit, -0.1 * at_limit as f32, "{name}: {positions:?}");
+            }
+            assert_eq!(result.reward, terms.total());
+            if result.terminated || result.truncated {
+                env.reset(13);
+            }
+        }
+    }
+}
+
+#[test]
+fn a_positive_action_turns_its_joint_positively() {
+    // Compared with a zero action from the same reset; a joint resting against its limit in the
+    // pushed direction cannot turn, so each direction is tested where it has room (0.3 rad).
+    for (name, _, act) in SUITE {
+        let hinges: Vec<_> = env(name).robot().hinges().copied().collect();
+        for (j, hinge) in hinges.iter().enumerate() {
+            let mut tested = 0;
+            for sign in [1.0, -1.0] {
+                let mut zero = env(name);
+                zero.reset(14);
+                let (start, _) = zero.articulation().expect("episode").joint_state(j);
+                let room = if sign > 0.0 { hinge.range[1] - start } else { start - hinge.range[0] };
+                if room < 0.3 {
+                    continue;
+                }
+                let mut driven = env(name);
+                driven.reset(14);
+                let mut action = vec![0.0; act];
+                action[j] = sign;
+                driven.step(&action).expect("step");
+                zero.step(&vec![0.0; act]).expect("step");
+                let (_, speed) = driven.articulation().expect("episode").joint_state(j);
+                let (_, passive) = zero.articulation().expect("episode").joint_state(j);
+                assert!(
+                    sign * (speed - passive) > 0.0,
+                    "{name} joint {j}, action {sign}: {speed} vs {passive}"
+                );
+                tested += 1;
+            }
+            assert!(tested > 0, "{name} joint {j} had no room either way");
+        }
+    }
+}

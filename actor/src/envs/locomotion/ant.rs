@@ -12,8 +12,8 @@ const TORQUE: f32 = 250.0;
 fn leg(first: usize, names: [&'static str; 2], dx: f32, dy: f32) -> [Part; 2] {
     let step = |k: f32| Vector::new(0.2 * k * dx, 0.2 * k * dy, TORSO_Z);
     // Turning positively about z x (leg direction) lowers the leg. MuJoCo flips that axis on
-    // the two legs where dx * dy < 0 and negates their range: kept, so angles read as PyBullet's.
-    let sign = dx * dy;
+    // the two legs at x < 0 and negates their range: kept, so angles read as PyBullet's.
+    let sign = dx;
     let ankle_axis = Vector::Z.cross(Vector::new(dx, dy, 0.0)) * sign;
     let ankle_range = if sign > 0.0 { [30.0, 100.0] } else { [-100.0, -30.0] };
     [
@@ -70,6 +70,6 @@ pub fn robot() -> Robot {
         electricity_scale: 1.0,
         friction: Some(1.5),
         self_collision: false,
-        solver_iterations: 4,
+        solver_iterations: 6,
     }
 }

@@ -119,8 +119,9 @@ pub struct Robot {
     pub friction: Option<f32>,
     /// Whether parts collide with each other (never with their ancestors, as in PyBullet).
     pub self_collision: bool,
-    /// Rapier solver iterations per physics step: its default of 4, 8 for the Humanoid, whose
-    /// chained hip and abdomen hinges overshoot their limits by up to 0.45 rad with 4.
+    /// Rapier solver iterations per physics step: its default of 4; 6 for the Ant, whose
+    /// 250 N m ankles overshot their limits by 0.15 rad with 4; 8 for the Humanoid, whose chained
+    /// hip and abdomen hinges overshot theirs by up to 0.45 rad with 4.
     pub solver_iterations: usize,
 }
 

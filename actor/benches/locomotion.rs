@@ -5,8 +5,8 @@
 //!   `cemd-actor bench` and gymnasium's random-agent loops do.
 //! - `joint_model/<impulse|multibody>`: the Hopper's chain (same parts, hinges, limits and random
 //!   torques) built with rapier impulse joints, as the suite does, or with multibody joints: the
-//!   measurement behind the choice of impulse joints. The torso is free (a multibody root cannot
-//!   take the planar lock), and the chain is rebuilt whenever the torso drops below 0.8 m.
+//!   measurement behind the choice of impulse joints. The torso is free in both (the planar lock
+//!   was not tried on a multibody root), and the chain is rebuilt once the torso drops below 0.8 m.
 //!
 //! Run: `cargo bench -p cemd-actor --bench locomotion`.
 

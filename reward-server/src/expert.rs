@@ -52,11 +52,16 @@ pub struct ExpertSet {
     scale: Vec<f64>,
     /// Standardised atoms, row-major `N x dim`, f64: exact distances.
     atoms: Vec<f64>,
-    /// The same atoms in f32, dimension-major `dim x padded_len` (zero padding): the fast scan.
+    /// The atoms for the fast f32 scan: centred on `centroid` (distances do not change, f32 keeps
+    /// more digits), dimension-major `dim x padded_len`, zero padding.
     atoms_by_dim: Vec<f32>,
+    /// Squared norm of each centred scan atom; +inf for padding, so padding is never nearest.
+    scan_norms2: Vec<f32>,
+    centroid: Vec<f64>,
     padded_len: usize,
-    /// Largest |coordinate| of any standardised atom; bounds the f32 scan's rounding error.
+    /// Largest |coordinate| and largest norm of any centred atom; bound the scan's rounding error.
     max_abs_coordinate: f64,
+    max_norm: f64,
     /// Which demonstration episodes were picked, in pooling order.
     episodes: Vec<usize>,
     /// The subsampling offset drawn for each picked episode.
@@ -115,8 +120,11 @@ impl ExpertSet {
             scale,
             atoms: Vec::new(),
             atoms_by_dim: Vec::new(),
+            scan_norms2: Vec::new(),
+            centroid: vec![0.0; dim],
             padded_len: len.div_ceil(LANES) * LANES,
             max_abs_coordinate: 0.0,
+            max_norm: 0.0,
             episodes: order,
             offsets,
         };
@@ -124,12 +132,21 @@ impl ExpertSet {
         for atom in atoms.chunks_exact_mut(dim) {
             set.standardize_in_place(atom);
         }
-        set.max_abs_coordinate = atoms.iter().fold(0.0, |m, v| v.abs().max(m));
+        for atom in atoms.chunks_exact(dim) {
+            set.centroid.iter_mut().zip(atom).for_each(|(c, v)| *c += v / len as f64);
+        }
         set.atoms_by_dim = vec![0.0; dim * set.padded_len];
+        set.scan_norms2 = vec![f32::INFINITY; set.padded_len];
         for (j, atom) in atoms.chunks_exact(dim).enumerate() {
-            for (k, &v) in atom.iter().enumerate() {
-                set.atoms_by_dim[k * set.padded_len + j] = v as f32;
+            let mut norm2 = 0.0;
+            for (k, (&v, &c)) in atom.iter().zip(&set.centroid).enumerate() {
+                let centred = (v - c) as f32;
+                set.atoms_by_dim[k * set.padded_len + j] = centred;
+                norm2 += f64::from(centred) * f64::from(centred);
+                set.max_abs_coordinate = set.max_abs_coordinate.max(f64::from(centred.abs()));
             }
+            set.scan_norms2[j] = norm2 as f32;
+            set.max_norm = set.max_norm.max(norm2.sqrt());
         }
         set.atoms = atoms;
         tracing::debug!(atoms = len, dim, episodes = ?set.episodes, offsets = ?set.offsets, "expert set built");
@@ -206,6 +223,18 @@ impl ExpertSet {
 
     pub(crate) fn max_abs_coordinate(&self) -> f64 {
         self.max_abs_coordinate
+    }
+
+    pub(crate) fn max_norm(&self) -> f64 {
+        self.max_norm
+    }
+
+    pub(crate) fn scan_norms2(&self) -> &[f32] {
+        &self.scan_norms2
+    }
+
+    pub(crate) fn centroid(&self) -> &[f64] {
+        &self.centroid
     }
 
     fn standardize_in_place(&self, atom: &mut [f64]) {

@@ -160,19 +160,9 @@ impl StreamRewarder {
     #[inline(always)]
     fn step_body<const FMA: bool>(&mut self) -> StepReward {
         let experts = Arc::clone(&self.experts);
-        let n = experts.len();
-        for (a32, &a64) in self.atom32.iter_mut().zip(&self.atom64) {
-            *a32 = a64 as f32;
-        }
-        squared_distances_body::<FMA>(
-            experts.atoms_by_dim(),
-            experts.padded_len(),
-            &self.atom32,
-            &mut self.dist2,
-        );
-        // Padding atoms are zeros, not experts: keep them out of every minimum.
-        self.dist2[n..].iter_mut().for_each(|d| *d = f32::INFINITY);
-        let bound = ScanBound::new(&experts, &self.atom64);
+        let norm2 = centre_for_scan(&experts, &self.atom64, &mut self.atom32);
+        squared_distances_body::<FMA>(&experts, &self.atom32, norm2, &mut self.dist2);
+        let bound = ScanBound::new(&experts, &self.atom32, norm2);
         let (all, open) = scan_nearest::<FMA>(&self.dist2, &self.closed, true);
 
         let (nearest, nearest_distance) = self.resolve(&bound, all, false);
@@ -320,6 +310,7 @@ fn scan_nearest<const AVX2: bool>(dist2: &[f32], closed: &[f32], with_all: bool)
 /// [`scan_nearest`] with explicit AVX2 blends (the portable loop does not vectorise reliably).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[inline]
 unsafe fn scan_nearest_avx2(dist2: &[f32], closed: &[f32], with_all: bool) -> (ScanMin, ScanMin) {
     use std::arch::x86_64::*;
     struct Acc {
@@ -385,31 +376,50 @@ fn scan_nearest_portable(dist2: &[f32], closed: &[f32], with_all: bool) -> (Scan
     (all.finish(), open.finish())
 }
 
+/// Writes the scan's f32 copy of a standardised atom (centred like the scan atoms) and returns its
+/// squared norm.
+#[inline(always)]
+fn centre_for_scan(experts: &ExpertSet, atom: &[f64], out: &mut [f32]) -> f32 {
+    let mut norm2 = 0.0;
+    for ((o, &v), &c) in out.iter_mut().zip(atom).zip(experts.centroid()) {
+        *o = (v - c) as f32;
+        norm2 += f64::from(*o) * f64::from(*o);
+    }
+    norm2 as f32
+}
+
 /// Bound on the f32 scan's error, so that no hole that is nearest in f64 is missed.
+///
+/// The scan computes `|y|^2 + |x|^2 - 2 x.y` in f32 from f32-rounded centred coordinates:
+/// - rounding the inputs moves a distance by at most `input` (each coordinate difference by
+///   `(|x| + |y|) * eps32`, margin 4x);
+/// - the expansion is off by at most `expansion` in squared distance (dot product accumulated
+///   over `dim` terms, norms and the final sum: `(dim + 2) * eps32 * (|x| + |y|)^2`, margin 4x).
 struct ScanBound {
-    absolute: f64,
-    relative: f64,
+    input: f64,
+    expansion: f64,
 }
 
 impl ScanBound {
     #[inline(always)]
-    fn new(experts: &ExpertSet, atom: &[f64]) -> Self {
-        let dim = atom.len() as f64;
-        let max_x = atom.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        // Each coordinate difference is off by at most (|x| + |y|) * eps32 (rounding of both inputs
-        // and of the subtraction); the accumulated squares by dim * eps32 relative. Margins of 4x.
+    fn new(experts: &ExpertSet, centred: &[f32], norm2: f32) -> Self {
+        let dim = centred.len() as f64;
         let eps = f64::from(f32::EPSILON);
+        // |x|, an upper bound of every |x_k|, is already known (a max over x_k would cost a loop).
+        let norm = f64::from(norm2).sqrt();
+        let reach = norm + experts.max_norm();
         Self {
-            absolute: 4.0 * dim.sqrt() * (max_x + experts.max_abs_coordinate()) * eps,
-            relative: 4.0 * dim * eps + 1e-6,
+            input: 4.0 * dim.sqrt() * (norm + experts.max_abs_coordinate()) * eps,
+            expansion: 4.0 * (dim + 2.0) * eps * reach * reach,
         }
     }
 
-    /// Squared scanned distance below which a hole might be the nearest.
+    /// Scanned squared distance above which a hole cannot be the f64-nearest, given the scan's
+    /// minimum `min2`: the scan's argmin is within `sqrt(min2 + E) + input` in f64.
     #[inline(always)]
     fn threshold(&self, min2: f32) -> f32 {
-        let d = f64::from(min2).sqrt() * (1.0 + self.relative) + 2.0 * self.absolute;
-        (d * d * (1.0 + self.relative)) as f32
+        let d = (f64::from(min2) + self.expansion).max(0.0).sqrt() + 2.0 * self.input;
+        ((d * d + self.expansion) * (1.0 + 1e-6)) as f32
     }
 }
 
@@ -489,28 +499,33 @@ fn avx2_available() -> bool {
 
 /// Squared f32 distances from `atom` to every (padded) expert atom, into `out` (tests: both paths).
 #[cfg(test)]
-fn squared_distances(experts: &ExpertSet, atom: &[f32], out: &mut [f32], use_avx2: bool) {
+fn squared_distances(experts: &ExpertSet, atom: &[f64], out: &mut [f32], use_avx2: bool) {
+    let mut centred = vec![0.0; atom.len()];
+    let norm2 = centre_for_scan(experts, atom, &mut centred);
     #[cfg(target_arch = "x86_64")]
     if use_avx2 {
         // SAFETY: `use_avx2` is true only when the running CPU reports AVX2 and FMA.
-        unsafe { squared_distances_avx2(experts.atoms_by_dim(), experts.padded_len(), atom, out) };
+        unsafe { squared_distances_avx2(experts, &centred, norm2, out) };
         return;
     }
     let _ = use_avx2;
-    squared_distances_body::<false>(experts.atoms_by_dim(), experts.padded_len(), atom, out);
+    squared_distances_body::<false>(experts, &centred, norm2, out);
 }
 
 #[cfg(all(test, target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma")]
-fn squared_distances_avx2(by_dim: &[f32], padded: usize, atom: &[f32], out: &mut [f32]) {
-    squared_distances_body::<true>(by_dim, padded, atom, out);
+fn squared_distances_avx2(experts: &ExpertSet, atom: &[f32], norm2: f32, out: &mut [f32]) {
+    squared_distances_body::<true>(experts, atom, norm2, out);
 }
 
 /// Atoms per register block: 8 accumulators of 8 lanes stay in registers across all dimensions.
 const GROUPS: usize = 8;
 
+/// `|y_j|^2 + |x|^2 - 2 x.y_j` for every padded atom j (padding gives +inf): one fused
+/// multiply-add per coordinate, over the dimension-major centred atoms.
 #[inline(always)]
-fn squared_distances_body<const FMA: bool>(by_dim: &[f32], padded: usize, atom: &[f32], out: &mut [f32]) {
+fn squared_distances_body<const FMA: bool>(experts: &ExpertSet, atom: &[f32], norm2: f32, out: &mut [f32]) {
+    let (by_dim, norms2, padded) = (experts.atoms_by_dim(), experts.scan_norms2(), experts.padded_len());
     let mut start = 0;
     while start + GROUPS * LANES <= padded {
         block::<FMA, GROUPS>(by_dim, padded, atom, start, out);
@@ -519,6 +534,11 @@ fn squared_distances_body<const FMA: bool>(by_dim: &[f32], padded: usize, atom: 
     while start < padded {
         block::<FMA, 1>(by_dim, padded, atom, start, out);
         start += LANES;
+    }
+    // Dot products -> squared distances, in a separate simple pass (it vectorises; fused into the
+    // block it did not).
+    for (o, &n) in out.iter_mut().zip(norms2) {
+        *o = (n + norm2) - 2.0 * *o;
     }
 }
 
@@ -535,8 +555,7 @@ fn block<const FMA: bool, const G: usize>(
         let row = &by_dim[k * padded + start..k * padded + start + G * LANES];
         for (a, y) in acc.iter_mut().zip(row.chunks_exact(LANES)) {
             for l in 0..LANES {
-                let d = y[l] - x;
-                a[l] = if FMA { d.mul_add(d, a[l]) } else { a[l] + d * d };
+                a[l] = if FMA { y[l].mul_add(x, a[l]) } else { a[l] + y[l] * x };
             }
         }
     }
@@ -746,13 +765,15 @@ mod tests {
         let d = Demonstrations::new(13, 0, obs, vec![], vec![steps], None).unwrap();
         let config = ExpertConfig { subsample: 1, ..Default::default() };
         let experts = ExpertSet::build(&d, &config, 0).unwrap();
-        let atom: Vec<f32> = (0..13).map(|_| rng.random_range(-3.0..3.0)).collect();
+        let x: Vec<f64> = (0..13).map(|_| rng.random_range(-3.0..3.0)).collect();
         let mut a = vec![0.0; experts.padded_len()];
         let mut b = vec![0.0; experts.padded_len()];
-        squared_distances(&experts, &atom, &mut a, false);
-        squared_distances(&experts, &atom, &mut b, avx2_available());
+        squared_distances(&experts, &x, &mut a, false);
+        squared_distances(&experts, &x, &mut b, avx2_available());
+        for j in experts.len()..experts.padded_len() {
+            assert_eq!((a[j], b[j]), (f32::INFINITY, f32::INFINITY));
+        }
         for j in 0..experts.len() {
-            let x: Vec<f64> = atom.iter().map(|&v| f64::from(v)).collect();
             let exact = exact_distance(experts.atom(j), &x).powi(2);
             assert!((f64::from(a[j]) - exact).abs() < 1e-4 * (1.0 + exact));
             assert!((f64::from(b[j]) - exact).abs() < 1e-4 * (1.0 + exact));

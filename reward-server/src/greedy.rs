@@ -758,6 +758,33 @@ mod tests {
     }
 
     #[test]
+    fn near_coincident_atoms_far_from_the_origin_match_the_reference() {
+        // Values near 1000 without standardisation, agents within 1e-3 of expert atoms: f32 cannot
+        // tell these holes apart, so the choice rests on the f64 re-check.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (dim, steps) = (6, 40);
+        let obs: Vec<f64> = (0..steps * dim).map(|_| 1000.0 + rng.random_range(-0.01..0.01)).collect();
+        let d = Demonstrations::<f64>::new(dim, 0, obs.clone(), vec![], vec![steps], None).unwrap();
+        let config = ExpertConfig { subsample: 1, standardize: false, ..Default::default() };
+        let experts = Arc::new(ExpertSet::build(&d, &config, 0).unwrap());
+        let reward = RewardConfig { horizon: 60, ..Default::default() };
+        let mut s = StreamRewarder::new(Arc::clone(&experts), &reward).unwrap();
+        let agent: Vec<Vec<f64>> = (0..60)
+            .map(|t| {
+                obs[(t % steps) * dim..(t % steps + 1) * dim]
+                    .iter()
+                    .map(|v| v + rng.random_range(-1e-3..1e-3))
+                    .collect()
+            })
+            .collect();
+        let expected = reference_episode(&experts, &agent, s.agent_mass());
+        for (x, (g, lb)) in agent.iter().zip(expected) {
+            let r = s.step_atom(x).unwrap();
+            assert_eq!((r.greedy_cost, r.lb_cost), (g, lb));
+        }
+    }
+
+    #[test]
     fn portable_and_avx2_scans_agree() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let steps = 77;

@@ -314,9 +314,12 @@ impl World {
                 let frame1 = pose1.rotation * joint.frame1;
                 let frame2 = pose2.rotation * joint.frame2;
                 let relative = frame1.inverse() * frame2;
-                // The free axis is the joint frame's x axis: relative = (sin(q/2) x, cos(q/2)).
-                let half_sin = if frame1.dot(frame2) < 0.0 { -relative.x } else { relative.x };
-                2.0 * half_sin.clamp(-1.0, 1.0).asin()
+                // The free axis is the joint frame's x axis: relative = (sin(q/2) x, cos(q/2)), up
+                // to the quaternion's sign. atan2 keeps full precision near +-pi, where asin
+                // (rapier's `RevoluteJoint::angle`) loses about 1e-3 rad in f32.
+                let (x, w) =
+                    if relative.w < 0.0 { (-relative.x, -relative.w) } else { (relative.x, relative.w) };
+                2.0 * x.atan2(w)
             }
             JointKind::Prismatic => {
                 let anchor1 = pose1.transform_point(joint.local_anchor1);
@@ -500,6 +503,19 @@ mod tests {
         assert!(world.joint_velocity(&hinge) > 0.0);
         // Positive rotation about +y moves the pole's top toward +x.
         assert!(world.body(pole.body).translation().x > 0.0);
+    }
+
+    #[test]
+    fn a_hinge_angle_is_exact_near_half_a_turn() {
+        let mut world = World::new();
+        let pivot = world.add_anchor(Vector::new(0.0, 0.0, 2.0));
+        let pole = world.add_capsule(Vector::new(0.0, 0.0, 2.0), Vector::new(0.0, 0.0, 2.6), 0.05, 1000.0);
+        let hinge = world.add_revolute(pivot, pole.body, Vector::new(0.0, 0.0, 2.0), Vector::Y, None);
+        for angle in [0.3f32, 3.1, 3.14159, -3.14159, -2.0] {
+            world.body_mut(pole.body).set_rotation(Rotation::from_axis_angle(Vector::Y, angle), true);
+            let measured = world.joint_position(&hinge);
+            assert!((measured - angle).abs() < 2e-6, "posed at {angle}, measured {measured}");
+        }
     }
 
     #[test]

@@ -173,12 +173,11 @@ impl CartPole {
         cart_body.set_translation(pivot + shift, true);
         cart_body.set_linvel(Vector::new(vx, 0.0, 0.0), true);
         let rotation = rapier3d::prelude::Rotation::from_axis_angle(Vector::Y, theta);
-        let hinge_world = pivot + shift;
+        // From the hinge to the pole's centre; the centre moves with the cart and turns about it.
+        let arm = rotation * (0.5 * (top - pivot));
         let pole_body = world.body_mut(pole.body);
         pole_body.set_rotation(rotation, true);
-        pole_body.set_translation(hinge_world + rotation * (0.5 * (top - pivot)), true);
-        // The pole's centre moves with the cart plus its rotation about the hinge.
-        let arm = rotation * (0.5 * (top - pivot));
+        pole_body.set_translation(pivot + shift + arm, true);
         let angvel = Vector::new(0.0, theta_dot, 0.0);
         pole_body.set_angvel(angvel, true);
         pole_body.set_linvel(Vector::new(vx, 0.0, 0.0) + angvel.cross(arm), true);

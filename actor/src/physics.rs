@@ -511,7 +511,7 @@ mod tests {
         let pivot = world.add_anchor(Vector::new(0.0, 0.0, 2.0));
         let pole = world.add_capsule(Vector::new(0.0, 0.0, 2.0), Vector::new(0.0, 0.0, 2.6), 0.05, 1000.0);
         let hinge = world.add_revolute(pivot, pole.body, Vector::new(0.0, 0.0, 2.0), Vector::Y, None);
-        for angle in [0.3f32, 3.1, 3.14159, -3.14159, -2.0] {
+        for angle in [0.3f32, 3.1, std::f32::consts::PI - 1e-5, 1e-5 - std::f32::consts::PI, -2.0] {
             world.body_mut(pole.body).set_rotation(Rotation::from_axis_angle(Vector::Y, angle), true);
             let measured = world.joint_position(&hinge);
             assert!((measured - angle).abs() < 2e-6, "posed at {angle}, measured {measured}");

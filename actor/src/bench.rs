@@ -71,3 +71,22 @@ pub fn run(env: &mut dyn Env, steps: usize, seed: u64) -> Result<BenchReport, En
         total_reward: checksum,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_counts_resets_and_ends_with_the_rate() {
+        let mut env = crate::envs::make("inverted-pendulum").expect("registered");
+        let report = run(env.as_mut(), 2000, 1).expect("random actions are valid");
+        assert_eq!(report.steps, 2000);
+        // Random actions lose the pole within a few dozen steps, so there are many episodes, and
+        // every step pays reward 1.
+        assert!(report.episodes > 20, "{} episodes", report.episodes);
+        assert_eq!(report.total_reward, 2000.0);
+        let line = report.to_string();
+        let rate = line.rsplit_once("env steps/s: ").expect("the line ends with the rate").1;
+        assert!(rate.parse::<f64>().expect("a number") > 0.0);
+    }
+}

@@ -39,10 +39,12 @@ fn the_example_loads_with_generic_sizes() {
 }
 
 #[test]
-fn random_actions_keep_the_example_finite() {
+fn random_actions_keep_the_example_finite_and_near_its_joint_limits() {
     let mut env = make(EXAMPLE).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     env.reset(1);
+    let (hip, knee) = (40f32.to_radians(), (-15f32.to_radians(), 30f32.to_radians()));
+    let mut overshoot = 0.0f32;
     let mut episodes = 0;
     for _ in 0..3000 {
         let action: Vec<f32> = (0..8).map(|_| rng.random_range(-1.0..=1.0)).collect();
@@ -52,12 +54,20 @@ fn random_actions_keep_the_example_finite() {
         // Orientation stays a unit quaternion.
         let q = &result.observation[1..5];
         assert!((q.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-3);
+        let joints = &result.observation[11..19];
+        for leg in 0..4 {
+            let (h, k) = (joints[2 * leg], joints[2 * leg + 1]);
+            overshoot = overshoot.max(h.abs() - hip).max(knee.0 - k).max(k - knee.1);
+        }
         if result.terminated || result.truncated {
             episodes += 1;
             env.reset(rng.random());
         }
     }
     assert!(episodes >= 2, "the horizon of 1000 must truncate 3000 steps at least twice");
+    // rapier solves limits iteratively: with the env's 8 solver iterations a loaded knee passes
+    // its stop by a few hundredths of a radian (by 0.2 rad at rapier's default of 4).
+    assert!(overshoot < 0.1, "a joint passed its limit by {overshoot} rad");
 }
 
 #[test]
@@ -139,5 +149,6 @@ fn models_it_cannot_use_are_refused_with_the_reason() {
     assert!(refusal(&data("position_actuator.xml")).contains("only <motor> actuators"));
     assert!(refusal(&data("does_not_exist.xml")).contains("no such file"));
     assert!(refusal(&format!("{EXAMPLE}?gravity=1")).contains("unknown setting `gravity`"));
+    assert!(refusal(&format!("{EXAMPLE}?iterations=0")).contains("positive integer"));
     assert!(refusal("mjcf:").contains("no path"));
 }

@@ -11,7 +11,10 @@
 //! joint positions (n), joint speeds (n)]`, world frame. The root is the first body under
 //! `<worldbody>`.
 //!
-//! **Reward** ([`MjcfReward`], every term configurable in the name, see [`parse_name`]):
+//! **Physics**: 8 solver iterations per physics step instead of rapier's 4 (setting `iterations`),
+//! so that joint limits hold under contact.
+//!
+//! **Reward** ([`MjcfSettings`], every term configurable in the name, see [`parse_name`]):
 //! `forward * dx/dt + alive - ctrl * mean(a^2)`, dx the root's progress along +x in the step.
 //! **Termination**: the root falls below `fall * z0` (z0: its height after reset; `fall=0`
 //! never ends early), or the simulation diverges. Truncated at `horizon` steps.
@@ -32,9 +35,9 @@ use std::path::Path;
 /// The registry prefix of a user's MJCF robot.
 pub const PREFIX: &str = "mjcf:";
 
-/// The reward and episode settings of an MJCF robot; see the module docs.
+/// The reward, episode and solver settings of an MJCF robot; see the module docs.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MjcfReward {
+pub struct MjcfSettings {
     /// Weight of the root's forward speed (m/s along +x). Key `forward`.
     pub forward: f32,
     /// Bonus per step while not fallen. Key `alive`.
@@ -47,24 +50,36 @@ pub struct MjcfReward {
     pub noise: f32,
     /// Steps per episode. Key `horizon`.
     pub horizon: usize,
+    /// Rapier solver iterations per physics step. Key `iterations`. rapier's default of 4 lets a
+    /// loaded knee pass its limit by 0.2 rad under contact; 8 keeps it within about 0.07.
+    pub solver_iterations: usize,
 }
 
-impl Default for MjcfReward {
+impl Default for MjcfSettings {
     fn default() -> Self {
-        Self { forward: 1.0, alive: 1.0, ctrl: 0.1, fall: 0.5, noise: 0.1, horizon: 1000 }
+        Self {
+            forward: 1.0,
+            alive: 1.0,
+            ctrl: 0.1,
+            fall: 0.5,
+            noise: 0.1,
+            horizon: 1000,
+            solver_iterations: 8,
+        }
     }
 }
 
-/// Splits `mjcf:<path>[?key=value&...]` into the path and the reward settings, e.g.
-/// `mjcf:robot.xml?alive=0&ctrl=0.01&horizon=500`. Keys: forward, alive, ctrl, fall, noise, horizon.
-pub fn parse_name(name: &str) -> Result<(String, MjcfReward), EnvError> {
+/// Splits `mjcf:<path>[?key=value&...]` into the path and the settings, e.g.
+/// `mjcf:robot.xml?alive=0&ctrl=0.01&horizon=500`. Keys: forward, alive, ctrl, fall, noise, horizon,
+/// iterations.
+pub fn parse_name(name: &str) -> Result<(String, MjcfSettings), EnvError> {
     let rest = name.strip_prefix(PREFIX).unwrap_or(name);
     let (path, query) = rest.split_once('?').unwrap_or((rest, ""));
     let bad = |reason: String| EnvError::Mjcf { path: path.to_string(), reason };
     if path.is_empty() {
         return Err(bad("no path given: use mjcf:path/to/robot.xml".into()));
     }
-    let mut reward = MjcfReward::default();
+    let mut settings = MjcfSettings::default();
     for pair in query.split('&').filter(|p| !p.is_empty()) {
         let (key, value) =
             pair.split_once('=').ok_or_else(|| bad(format!("setting `{pair}` is not key=value")))?;
@@ -76,26 +91,29 @@ pub fn parse_name(name: &str) -> Result<(String, MjcfReward), EnvError> {
                 .ok_or_else(|| bad(format!("setting `{key}` needs a finite number, got `{value}`")))
         };
         match key {
-            "forward" => reward.forward = number()?,
-            "alive" => reward.alive = number()?,
-            "ctrl" => reward.ctrl = number()?,
-            "fall" => reward.fall = number()?,
-            "noise" => reward.noise = number()?.abs(),
-            "horizon" => {
-                reward.horizon = value
+            "forward" => settings.forward = number()?,
+            "alive" => settings.alive = number()?,
+            "ctrl" => settings.ctrl = number()?,
+            "fall" => settings.fall = number()?,
+            "noise" => settings.noise = number()?.abs(),
+            "horizon" | "iterations" => {
+                let count = value
                     .parse::<usize>()
                     .ok()
-                    .filter(|&h| h > 0)
-                    .ok_or_else(|| bad(format!("horizon must be a positive integer, got `{value}`")))?
+                    .filter(|&n| n > 0)
+                    .ok_or_else(|| bad(format!("{key} must be a positive integer, got `{value}`")))?;
+                if key == "horizon" {
+                    settings.horizon = count;
+                } else {
+                    settings.solver_iterations = count;
+                }
             }
-            other => {
-                return Err(bad(format!(
-                    "unknown setting `{other}` (known: forward, alive, ctrl, fall, noise, horizon)"
-                )))
-            }
+            other => return Err(bad(format!(
+                "unknown setting `{other}` (known: forward, alive, ctrl, fall, noise, horizon, iterations)"
+            ))),
         }
     }
-    Ok((path.to_string(), reward))
+    Ok((path.to_string(), settings))
 }
 
 /// One actuated joint: index into the robot's joints, gear, force limits.
@@ -119,7 +137,7 @@ struct Scene {
 /// A robot loaded from an MJCF file.
 pub struct MjcfEnv {
     spec: EnvSpec,
-    reward: MjcfReward,
+    settings: MjcfSettings,
     robot: MjcfRobot,
     root_body: usize,
     /// Indices into `robot.joints` of the observed hinges and slides, then of the motors.
@@ -134,7 +152,7 @@ impl MjcfEnv {
     /// Loads `mjcf:<path>[?settings]`; every reason a model cannot be used is an
     /// [`EnvError::Mjcf`] naming it.
     pub fn load(name: &str) -> Result<Self, EnvError> {
-        let (path, reward) = parse_name(name)?;
+        let (path, settings) = parse_name(name)?;
         let bad = |reason: String| EnvError::Mjcf { path: path.clone(), reason };
         if !Path::new(&path).is_file() {
             return Err(bad("no such file".into()));
@@ -202,10 +220,10 @@ impl MjcfEnv {
             action_low: low,
             action_high: high,
             control_dt: CONTROL_DT,
-            horizon: reward.horizon,
+            horizon: settings.horizon,
         };
         let env =
-            Self { spec, reward, robot, root_body, observed, motors, scene: None, steps: 0, done: true };
+            Self { spec, settings, robot, root_body, observed, motors, scene: None, steps: 0, done: true };
         if env.robot.bodies[root_body].mass.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return Err(bad("the root body has no mass (give it geoms or an <inertial>)".into()));
         }
@@ -214,13 +232,14 @@ impl MjcfEnv {
         Ok(env)
     }
 
-    /// The reward settings in force.
-    pub fn reward_settings(&self) -> &MjcfReward {
-        &self.reward
+    /// The settings in force.
+    pub fn settings(&self) -> &MjcfSettings {
+        &self.settings
     }
 
     fn build(&self, rng: &mut ChaCha8Rng) -> Result<Scene, String> {
         let mut world = World::new();
+        world.physics.integration_parameters.num_solver_iterations = self.settings.solver_iterations;
         let robot = &self.robot;
         let physics = &mut world.physics;
         let handles = robot.clone().insert_using_impulse_joints(
@@ -240,7 +259,7 @@ impl MjcfEnv {
                 }
                 MjcfDofKind::Ball => qpos.extend([1.0, 0.0, 0.0, 0.0]),
                 MjcfDofKind::Hinge | MjcfDofKind::Slide => {
-                    let n = self.reward.noise;
+                    let n = self.settings.noise;
                     let offset = if n > 0.0 { rng.random_range(-n..=n) } else { 0.0 };
                     let offset = if dof.kind == MjcfDofKind::Slide { offset / dof.scale } else { offset };
                     qpos.push(f64::from(dof.reference + offset));
@@ -318,7 +337,7 @@ impl Env for MjcfEnv {
         let position = scene.world.body(scene.root).translation();
         let speed = (position.x - scene.last_x) / self.spec.control_dt;
         scene.last_x = position.x;
-        let r = self.reward;
+        let r = self.settings;
         let control = action.iter().map(|a| a * a).sum::<f32>() / action.len() as f32;
         let fallen = r.fall > 0.0 && position.z < r.fall * scene.start_z;
         let terminated = fallen || !scene.world.is_finite();

@@ -123,6 +123,50 @@ mod tests {
     }
 
     #[test]
+    fn exact_emd_never_exceeds_the_greedy_emd_of_a_full_horizon() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        for case in 0..40 {
+            let (obs_dim, act_dim) = (rng.random_range(1..6), rng.random_range(0..3));
+            let steps = rng.random_range(10..80);
+            let values = |rng: &mut rand_chacha::ChaCha8Rng, n: usize| {
+                (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>()
+            };
+            let demos = Demonstrations::new(
+                obs_dim,
+                act_dim,
+                values(&mut rng, steps * obs_dim),
+                values(&mut rng, steps * act_dim),
+                vec![steps],
+                None,
+            )
+            .unwrap();
+            let horizon = rng.random_range(5..60);
+            let rollout = Demonstrations::new(
+                obs_dim,
+                act_dim,
+                values(&mut rng, horizon * obs_dim),
+                values(&mut rng, horizon * act_dim),
+                vec![horizon],
+                None,
+            )
+            .unwrap();
+            let mut config = ScoreConfig { seed: case, ..Default::default() };
+            config.expert.subsample = rng.random_range(1..4);
+            config.reward.horizon = horizon;
+            config.reward.mass_epsilon = 0.0;
+            let report = score(&demos, &rollout, &config).unwrap();
+            assert!(report.emd_exact <= report.emd_greedy + 1e-9, "case {case}: {report:?}");
+            for (g, lb) in report.greedy_cost.iter().zip(&report.lb_cost) {
+                assert!(lb <= g);
+            }
+            for (rg, rub) in report.r_g.iter().zip(&report.r_ub) {
+                assert!(rg <= rub);
+            }
+        }
+    }
+
+    #[test]
     fn mismatched_dimensions_are_refused() {
         let a = Demonstrations::new(1, 1, vec![0.0, 1.0], vec![0.0, 1.0], vec![2], None).unwrap();
         let b = Demonstrations::new(2, 0, vec![0.0, 1.0], vec![], vec![1], None).unwrap();

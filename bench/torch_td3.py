@@ -15,6 +15,7 @@ Prints one line ending in `updates/s: <number>`.
 
 import argparse
 import copy
+import os
 import time
 
 import torch
@@ -131,14 +132,16 @@ def main():
 
     for _ in range(args.warmup):
         update()
-    t0 = time.perf_counter()
+    load = os.getloadavg()[0]
+    c0, t0 = time.process_time(), time.perf_counter()
     for _ in range(args.updates):
         update()
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     print(
         f"torch {torch.__version__} td3 reference obs {obs} act {act} threads {args.threads} "
-        f"variant {args.variant} batch {batch}: {args.updates} updates in {dt:.2f} s, "
-        f"updates/s: {args.updates / dt:.1f}"
+        f"variant {args.variant} batch {batch} (load avg {load:.2f} before; {cpu:.2f} cpu-s): "
+        f"{args.updates} updates in {dt:.2f} s, updates/s: {args.updates / dt:.1f}"
     )
 
 

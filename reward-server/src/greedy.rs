@@ -224,15 +224,26 @@ impl StreamRewarder {
         if scan.second > threshold {
             return (scan.index, exact_distance(self.experts.atom(scan.index), &self.atom64));
         }
+        let best = self.nearest_exact(open_only, |d2| d2 <= threshold);
+        if best.0 != usize::MAX {
+            return best;
+        }
+        // Only when f32 overflowed (coordinates beyond ~1e19): every eligible hole, in f64.
+        self.nearest_exact(open_only, |_| true)
+    }
+
+    /// The f64-nearest among eligible holes whose scanned value passes `candidate`; lowest index
+    /// on equal distances, as numpy's argmin. `(usize::MAX, inf)` when none passes.
+    #[inline(always)]
+    fn nearest_exact(&self, open_only: bool, candidate: impl Fn(f32) -> bool) -> (usize, f64) {
         let mut best = (usize::MAX, f64::INFINITY);
         for (j, (&d2, &closed)) in self.dist2.iter().zip(&self.closed).take(self.experts.len()).enumerate() {
-            let d2 = if open_only { d2 + closed } else { d2 };
-            if d2 <= threshold {
-                let distance = exact_distance(self.experts.atom(j), &self.atom64);
-                // Equal distances: the lower index (scanned first) keeps it, as numpy's argmin.
-                if best.0 == usize::MAX || distance < best.1 {
-                    best = (j, distance);
-                }
+            if (open_only && closed != 0.0) || !candidate(d2 + if open_only { closed } else { 0.0 }) {
+                continue;
+            }
+            let distance = exact_distance(self.experts.atom(j), &self.atom64);
+            if best.0 == usize::MAX || distance < best.1 {
+                best = (j, distance);
             }
         }
         best
@@ -782,6 +793,17 @@ mod tests {
             let r = s.step_atom(x).unwrap();
             assert_eq!((r.greedy_cost, r.lb_cost), (g, lb));
         }
+    }
+
+    #[test]
+    fn huge_finite_inputs_do_not_panic() {
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0, 2.0]), &exact_mass(3)).unwrap();
+        for x in [3.0e38f32, -3.0e38, 1.0e30, 0.5] {
+            let r = s.step(&[x], &[]).unwrap();
+            assert!(r.lb_cost <= r.greedy_cost, "{r:?}");
+            assert!(r.r_g >= 0.0 && r.r_ub >= r.r_g);
+        }
+        assert_eq!(s.overflow_steps(), 1);
     }
 
     #[test]

@@ -124,7 +124,9 @@ impl CustomOp2 for Avx512Matmul {
                 }
             };
             // The same thread count candle's own matmul uses; rayon's pool, as candle's gemm does.
-            let threads = candle_core::utils::get_num_threads().min(items);
+            // Small products are not worth waking a second thread for.
+            let threads =
+                if g * m * n * k < 1 << 20 { 1 } else { candle_core::utils::get_num_threads().min(items) };
             if threads <= 1 {
                 work(0..items);
             } else {

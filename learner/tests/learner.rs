@@ -262,7 +262,8 @@ fn learns_a_point_mass_across_three_seeds() {
                 ..small_config(Variant::Cemd4, seed)
             };
             let (trained, idle) = train_point_mass(&cfg);
-            // Standing still scores about -17; driving to the target about -1.7.
+            eprintln!("point mass, {source:?} seed {seed}: return {trained:.2} (idle policy {idle:.2})");
+            // Standing still scores -17; driving straight to the target about -1.4.
             assert!(trained > -3.0, "{source:?} seed {seed}: return {trained} (idle policy {idle})");
         }
     }

@@ -7,8 +7,9 @@
 //! Encoding (format version [`POLICY_FORMAT_VERSION`]): one safetensors file with, for every layer
 //! `i` (0 = first), `layers.{i}.weight` of shape `[in, out]` (row-major, so `y = x W + b`) and
 //! `layers.{i}.bias` of shape `[out]`, plus `max_action` of shape `[act_dim]`, all f32. The header
-//! metadata holds `format = "cemd-policy"`, `format_version` and `policy_version` (the learner's
-//! broadcast counter).
+//! metadata has one entry, key `cemd-policy`, whose value is the JSON
+//! `{"format_version":1,"policy_version":N}` (N: the learner's broadcast counter). One entry, so the
+//! same weights and version always encode to the same bytes.
 
 use std::collections::HashMap;
 
@@ -16,7 +17,7 @@ use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 
-/// The value of the `format` metadata key.
+/// The metadata key that marks a cemd policy.
 pub const POLICY_FORMAT: &str = "cemd-policy";
 /// The encoding version this code writes and the only one it reads.
 pub const POLICY_FORMAT_VERSION: u32 = 1;
@@ -26,10 +27,10 @@ pub const POLICY_FORMAT_VERSION: u32 = 1;
 pub enum PolicyError {
     #[error("policy bytes are not valid safetensors: {0}")]
     Safetensors(#[from] safetensors::SafeTensorError),
-    #[error("policy metadata key `{0}` is missing or malformed")]
-    BadMetadata(&'static str),
-    #[error("not a cemd policy: format is `{0}`, expected `{POLICY_FORMAT}`")]
-    WrongFormat(String),
+    #[error("policy metadata `{POLICY_FORMAT}` is malformed: {0}")]
+    BadMetadata(String),
+    #[error("not a cemd policy: the safetensors metadata has no `{POLICY_FORMAT}` entry")]
+    NotAPolicy,
     #[error("policy format version {found} is not supported (this build reads version {expected})")]
     WrongFormatVersion { found: u32, expected: u32 },
     #[error("policy tensor `{0}` is missing")]
@@ -94,6 +95,14 @@ impl PolicySpec {
         }
         Ok(())
     }
+}
+
+/// The value of the `cemd-policy` metadata entry.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PolicyHeader {
+    format_version: u32,
+    policy_version: u64,
 }
 
 /// One dense layer, `y = x W + b` with `W` row-major `[in, out]`.
@@ -222,36 +231,26 @@ impl PolicyNet {
                 (name.clone(), view)
             })
             .collect();
-        let metadata = HashMap::from([
-            ("format".to_string(), POLICY_FORMAT.to_string()),
-            ("format_version".to_string(), POLICY_FORMAT_VERSION.to_string()),
-            ("policy_version".to_string(), version.to_string()),
-        ]);
+        let header = PolicyHeader { format_version: POLICY_FORMAT_VERSION, policy_version: version };
+        let header = serde_json::to_string(&header).expect("a two-integer struct serialises");
+        let metadata = HashMap::from([(POLICY_FORMAT.to_string(), header)]);
         safetensors::serialize(views, Some(metadata)).expect("serialising in-memory f32 tensors cannot fail")
     }
 
     /// Decodes bytes written by [`PolicyNet::to_safetensors`], returning the network and its version.
     pub fn from_safetensors(bytes: &[u8]) -> Result<(Self, u64), PolicyError> {
         let (_, header) = SafeTensors::read_metadata(bytes)?;
-        let meta = header.metadata().as_ref().ok_or(PolicyError::BadMetadata("format"))?;
-        let format = meta.get("format").ok_or(PolicyError::BadMetadata("format"))?;
-        if format != POLICY_FORMAT {
-            return Err(PolicyError::WrongFormat(format.clone()));
-        }
-        let format_version: u32 = meta
-            .get("format_version")
-            .and_then(|v| v.parse().ok())
-            .ok_or(PolicyError::BadMetadata("format_version"))?;
-        if format_version != POLICY_FORMAT_VERSION {
+        let entry =
+            header.metadata().as_ref().and_then(|m| m.get(POLICY_FORMAT)).ok_or(PolicyError::NotAPolicy)?;
+        let header: PolicyHeader =
+            serde_json::from_str(entry).map_err(|e| PolicyError::BadMetadata(e.to_string()))?;
+        if header.format_version != POLICY_FORMAT_VERSION {
             return Err(PolicyError::WrongFormatVersion {
-                found: format_version,
+                found: header.format_version,
                 expected: POLICY_FORMAT_VERSION,
             });
         }
-        let version: u64 = meta
-            .get("policy_version")
-            .and_then(|v| v.parse().ok())
-            .ok_or(PolicyError::BadMetadata("policy_version"))?;
+        let version = header.policy_version;
 
         let tensors = SafeTensors::deserialize(bytes)?;
         let max_action = read_f32(&tensors, "max_action", 1)?;
@@ -357,6 +356,8 @@ mod tests {
         let (back, version) = PolicyNet::from_safetensors(&bytes).unwrap();
         assert_eq!(version, 42);
         assert_eq!(back, net);
+        // Canonical bytes: the same weights and version encode identically.
+        assert_eq!(back.to_safetensors(42), bytes);
     }
 
     #[test]
@@ -409,13 +410,10 @@ mod tests {
             .iter()
             .map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F32, s.clone(), d).unwrap()))
             .collect();
-        let mut metadata = HashMap::from([
-            ("format".to_string(), POLICY_FORMAT.to_string()),
-            ("format_version".to_string(), POLICY_FORMAT_VERSION.to_string()),
-            ("policy_version".to_string(), "1".to_string()),
-        ]);
-        for (k, v) in meta {
-            metadata.insert(k.to_string(), v.to_string());
+        let mut metadata: HashMap<String, String> =
+            meta.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+        if meta.is_empty() {
+            metadata.insert(POLICY_FORMAT.into(), r#"{"format_version":1,"policy_version":1}"#.into());
         }
         safetensors::serialize(views, Some(metadata)).unwrap()
     }
@@ -446,17 +444,17 @@ mod tests {
             err(tampered(&net, "max_action", Some((vec![3], vec![1.0; 3])), &[])),
             PolicyError::WrongShape { .. }
         ));
+        fn header(v: &str) -> Vec<(&str, &str)> {
+            vec![(POLICY_FORMAT, v)]
+        }
         assert!(matches!(
-            err(tampered(&net, "x", None, &[("format_version", "2")])),
+            err(tampered(&net, "x", None, &header(r#"{"format_version":2,"policy_version":1}"#))),
             PolicyError::WrongFormatVersion { found: 2, expected: 1 }
         ));
+        assert!(matches!(err(tampered(&net, "x", None, &[("format", "other")])), PolicyError::NotAPolicy));
         assert!(matches!(
-            err(tampered(&net, "x", None, &[("format", "other")])),
-            PolicyError::WrongFormat(_)
-        ));
-        assert!(matches!(
-            err(tampered(&net, "x", None, &[("policy_version", "abc")])),
-            PolicyError::BadMetadata("policy_version")
+            err(tampered(&net, "x", None, &header(r#"{"format_version":1,"policy_version":"abc"}"#))),
+            PolicyError::BadMetadata(_)
         ));
     }
 }

@@ -47,7 +47,8 @@ struct BenchArgs {
 
 fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.threads >= 1, "--threads must be at least 1");
-    // Candle's CPU matmul and its rayon pool both read this variable; set it before any tensor work.
+    // Candle's matmul, its rayon pool and its barrier pool (the AVX-512 kernel's threads) read this
+    // variable; set it before any tensor work.
     std::env::set_var("RAYON_NUM_THREADS", args.threads.to_string());
     let opts = BenchOptions {
         obs_dim: args.obs_dim,

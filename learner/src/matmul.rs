@@ -4,8 +4,10 @@
 //! that leaves half the FMA width unused, and the TD3 update is matmul-bound (about 80% of a profile).
 //! This kernel covers the learner's shapes: any operand strides (so `x^T dz` and `dz W^T` need no
 //! copy), a stride-0 batch (one input shared by both critics), N >= 16. Other shapes, and machines
-//! without AVX-512, use candle's matmul. Threads: as many as candle's matmul uses (`RAYON_NUM_THREADS`),
-//! on rayon's pool, splitting the 32-column panels of the output.
+//! without AVX-512, use candle's matmul. Threads: candle's persistent barrier pool (sized by
+//! `CANDLE_NUM_THREADS` / `RAYON_NUM_THREADS`), splitting the 32-column panels of the output. Its
+//! workers spin between calls (low latency on dedicated cores; on oversubscribed cores prefer one
+//! thread). rayon's pool measured slower here: 174 against 208 updates/s on two threads.
 // AVX-512 intrinsics are stable since Rust 1.89; the workspace's toolchain is newer than its declared MSRV.
 #![allow(clippy::incompatible_msrv)]
 
@@ -123,20 +125,19 @@ impl CustomOp2 for Avx512Matmul {
                     let _ = (gi, p, &mut packed, &out_ptr);
                 }
             };
-            // The same thread count candle's own matmul uses; rayon's pool, as candle's gemm does.
             // Small products are not worth waking a second thread for.
             let threads =
                 if g * m * n * k < 1 << 20 { 1 } else { candle_core::utils::get_num_threads().min(items) };
             if threads <= 1 {
                 work(0..items);
             } else {
-                let chunk = items.div_ceil(threads);
-                rayon::scope(|s| {
-                    for t in 1..threads {
-                        let work = &work;
-                        s.spawn(move |_| work(t * chunk..items.min((t + 1) * chunk)));
+                let pool = candle_core::utils::barrier_pool();
+                let chunk = items.div_ceil(pool.n_workers() + 1);
+                pool.execute(|tid| {
+                    let start = tid * chunk;
+                    if start < items {
+                        work(start..items.min(start + chunk));
                     }
-                    work(0..chunk.min(items));
                 });
             }
         }

@@ -133,7 +133,7 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
                                 if !outboxes.contains_key(&actor) {
                                     outboxes.insert(actor, Outbox::declare(&session, &keys.rewarded(actor))?);
                                 }
-                                outboxes[&actor].put(&rewarded)?;
+                                outboxes[&actor].put(rewarded.as_ref())?;
                             }
                         }
                         Outcome::Dropped(reason) => {

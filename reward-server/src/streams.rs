@@ -59,7 +59,8 @@ pub struct EvaluationScore {
 /// The result of offering one batch to the table.
 #[derive(Debug)]
 pub enum Outcome {
-    Rewarded(RewardedBatch, Option<EvaluationScore>),
+    /// Boxed: a rewarded batch carries the whole episode slice, a drop only its reason.
+    Rewarded(Box<RewardedBatch>, Option<EvaluationScore>),
     Dropped(DropReason),
 }
 
@@ -162,6 +163,6 @@ impl StreamTable {
                 });
             }
         }
-        Ok(Outcome::Rewarded(RewardedBatch { transitions: batch, r_g, r_ub }, score))
+        Ok(Outcome::Rewarded(Box::new(RewardedBatch { transitions: batch, r_g, r_ub }), score))
     }
 }

@@ -1,0 +1,10 @@
+//! The `cemd` launcher: one-machine runs with an embedded Zenoh router, expert training,
+//! demonstration recording and the quickstart. Components run as child processes of the same
+//! executable (`cemd component ...`), so one binary carries the whole system.
+
+pub mod cli;
+pub mod config;
+pub mod demos;
+pub mod quickstart;
+pub mod supervisor;
+pub mod up;

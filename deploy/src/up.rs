@@ -1,0 +1,179 @@
+//! `cemd up`: one whole run on this machine. The launcher embeds the Zenoh router, starts the reward
+//! server, the learner and N actors as child processes (itself, in component mode), shows progress
+//! from the metrics topic, and stops everything together.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use anyhow::{bail, Context};
+use cemd_fabric::channel::wait_alive;
+use cemd_fabric::{open_session, Inbox, ZenohArgs};
+use cemd_learner::service::RunSummary;
+use cemd_proto::demos::Demonstrations;
+use cemd_proto::keys::{Component, Keys};
+use serde::Serialize;
+
+use crate::config::UpConfig;
+use crate::supervisor::{Ending, Supervisor};
+
+/// How long components get to come up before the launch is declared failed.
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
+
+fn write_toml(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    std::fs::write(path, toml::to_string(value)?).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads a TOML file into a config struct, naming the file in any error.
+pub fn load_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("{} is not a valid config", path.display()))
+}
+
+/// The progress line: what the metrics topic last said.
+#[derive(Default)]
+struct Progress {
+    env_steps: u64,
+    updates: u64,
+    last_return: Option<f64>,
+    last_emd: Option<f64>,
+}
+
+impl Progress {
+    fn absorb(&mut self, payload: &[u8]) {
+        let Ok(v) = serde_json::from_slice::<serde_json::Value>(payload) else { return };
+        if v["component"] != "learner" {
+            return;
+        }
+        if let Some(s) = v["env_steps"].as_u64() {
+            self.env_steps = s;
+        }
+        if let Some(u) = v["updates"].as_u64() {
+            self.updates = u;
+        }
+        if v["kind"] == "evaluation" {
+            self.last_return = v["eval"]["mean_return"].as_f64();
+            self.last_emd = v["eval"]["mean_emd"].as_f64();
+        }
+    }
+}
+
+/// Runs `config` to the end (or until `stop`), returning the learner's summary.
+pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::Result<RunSummary> {
+    // Refuse what can be refused before anything starts.
+    let keys = Keys::new(&config.run)?;
+    anyhow::ensure!(config.actors >= 1, "actors must be at least 1");
+    let env = cemd_actor::envs::make(&config.env)?;
+    let horizon = env.spec().horizon;
+    if config.uses_reward_server() {
+        let Some(demos) = &config.demos else {
+            bail!("the emd reward source needs demonstrations: set `demos` (or --demos)");
+        };
+        Demonstrations::read_npz(demos)?;
+    }
+    let dirs = [config.run_dir.join("components"), config.run_dir.join("logs")];
+    for d in &dirs {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    write_toml(&config.run_dir.join("cemd.toml"), config)?;
+
+    // The fabric: an embedded router, or a client of an existing one.
+    let router_args = if config.embedded_router {
+        ZenohArgs { listen: vec![config.router.clone()], mode: Some("router".into()), ..Default::default() }
+    } else {
+        ZenohArgs::client_of(&config.router)
+    };
+    let session = open_session(&router_args).context("starting the Zenoh router")?;
+    let metrics = Inbox::subscribe(&session, &keys.all_metrics())?;
+    let child_zenoh = ZenohArgs::client_of(&config.router).to_flags();
+
+    let exe = std::env::current_exe().context("locating the cemd executable")?;
+    let mut children = Supervisor::default();
+    let start = |children: &mut Supervisor,
+                 kind: &str,
+                 name: &str,
+                 cfg: &dyn erased::Toml|
+     -> anyhow::Result<()> {
+        let path = config.run_dir.join("components").join(format!("{name}.toml"));
+        std::fs::write(&path, cfg.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
+        let mut args =
+            vec!["component".to_string(), kind.to_string(), "--config".into(), path.display().to_string()];
+        args.extend(child_zenoh.iter().cloned());
+        children.spawn(name, &exe, &args, &config.run_dir.join("logs").join(format!("{name}.log")))
+    };
+    let await_alive = |children: &mut Supervisor, component: Component, count: usize| -> anyhow::Result<()> {
+        let key = keys.all_alive(component);
+        let deadline = std::time::Instant::now() + STARTUP_TIMEOUT;
+        loop {
+            children.check_running()?;
+            if wait_alive(&session, &key, count, Duration::from_millis(500))? >= count {
+                return Ok(());
+            }
+            if std::time::Instant::now() > deadline {
+                bail!("{} did not come up within {:?}", component.as_str(), STARTUP_TIMEOUT);
+            }
+        }
+    };
+
+    if let Some(server) = config.server_config(horizon) {
+        if config.uses_reward_server() {
+            start(&mut children, "reward-server", "reward-server-0", &server)?;
+            await_alive(&mut children, Component::RewardServer, 1)?;
+        }
+    }
+    start(&mut children, "learner", "learner", &config.learner_config(horizon))?;
+    await_alive(&mut children, Component::Learner, 1)?;
+    for id in 0..config.actors as u32 {
+        start(&mut children, "actor", &format!("actor-{id}"), &config.actor_config(id))?;
+    }
+
+    let bar = indicatif::ProgressBar::new(config.total_env_steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix} {bar:30} {pos}/{len} env steps, {msg} [{elapsed_precise}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_prefix(config.run.clone());
+    if !show_progress {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut progress = Progress::default();
+    let started = std::time::Instant::now();
+    let ending = children.watch("learner", stop, || {
+        while let Some(d) = metrics.try_recv() {
+            progress.absorb(&d.payload);
+        }
+        bar.set_position(progress.env_steps.min(config.total_env_steps));
+        let rate = progress.updates as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        let fmt = |v: Option<f64>, p: usize| v.map(|x| format!("{x:.p$}")).unwrap_or_else(|| "-".into());
+        bar.set_message(format!(
+            "{rate:.0} updates/s, return {}, EMD {}",
+            fmt(progress.last_return, 1),
+            fmt(progress.last_emd, 3)
+        ));
+    });
+    bar.finish_and_clear();
+    children.shutdown(Duration::from_secs(5));
+    match ending? {
+        Ending::Interrupted => bail!("interrupted"),
+        Ending::Finished => {}
+    }
+    let summary_path: PathBuf = config.run_dir.join("summary.json");
+    let text = std::fs::read_to_string(&summary_path)
+        .with_context(|| format!("reading {}", summary_path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))
+}
+
+/// Component configs of different types, written the same way.
+mod erased {
+    pub trait Toml {
+        fn to_toml(&self) -> anyhow::Result<String>;
+    }
+
+    impl<T: serde::Serialize> Toml for T {
+        fn to_toml(&self) -> anyhow::Result<String> {
+            Ok(toml::to_string(self)?)
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! The run directory: everything a training run leaves for people to read.
+//!
+//! ```text
+//! <run_dir>/config.toml          the resolved configuration
+//! <run_dir>/metrics.csv          one row per log point (env steps, updates, losses, evaluation)
+//! <run_dir>/events.out.tfevents.* TensorBoard scalars, the same values
+//! <run_dir>/learning_curves.png  evaluation return and true EMD against env steps (and .svg)
+//! <run_dir>/policy.safetensors   the latest policy (cemd_proto::policy format)
+//! <run_dir>/checkpoint/          the learner's checkpoint, for --resume
+//! <run_dir>/summary.json         final figures
+//! ```
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::plots;
+use crate::tensorboard::EventWriter;
+
+/// The columns of `metrics.csv`, in order; values a row lacks are left empty.
+pub const COLUMNS: &[&str] = &[
+    "env_steps",
+    "updates",
+    "wall_s",
+    "updates_per_s",
+    "env_steps_per_s",
+    "replay_size",
+    "critic_loss_g",
+    "critic_loss_ub",
+    "critic_loss_lb",
+    "actor_loss",
+    "mean_q",
+    "mean_lb_violation",
+    "bc_error",
+    "eval_return",
+    "eval_return_std",
+    "eval_emd",
+    "eval_rg_minus_rub",
+    "eval_progress",
+    "train_return",
+    "malformed",
+];
+
+/// One log point: values by column name.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Row {
+    values: Vec<(&'static str, f64)>,
+}
+
+impl Row {
+    pub fn set(&mut self, column: &'static str, value: f64) -> &mut Self {
+        debug_assert!(COLUMNS.contains(&column), "unknown metrics column {column}");
+        self.values.retain(|(c, _)| *c != column);
+        self.values.push((column, value));
+        self
+    }
+
+    pub fn get(&self, column: &str) -> Option<f64> {
+        self.values.iter().find(|(c, _)| *c == column).map(|(_, v)| *v)
+    }
+}
+
+pub struct RunDir {
+    root: PathBuf,
+    csv: BufWriter<File>,
+    events: EventWriter,
+    rows: Vec<Row>,
+}
+
+impl RunDir {
+    /// Creates (or reopens, appending) a run directory and writes the resolved config into it.
+    pub fn create(root: &Path, resolved_config_toml: &str) -> std::io::Result<Self> {
+        fs::create_dir_all(root)?;
+        fs::write(root.join("config.toml"), resolved_config_toml)?;
+        let csv_path = root.join("metrics.csv");
+        let fresh = !csv_path.exists();
+        let mut csv = BufWriter::new(fs::OpenOptions::new().create(true).append(true).open(&csv_path)?);
+        if fresh {
+            writeln!(csv, "{}", COLUMNS.join(","))?;
+        }
+        let events = EventWriter::create(root)?;
+        Ok(RunDir { root: root.to_path_buf(), csv, events, rows: Vec::new() })
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn checkpoint_dir(&self) -> PathBuf {
+        self.root.join("checkpoint")
+    }
+
+    /// Appends a row to the CSV and TensorBoard, and keeps it for the plots.
+    pub fn log(&mut self, row: Row) -> std::io::Result<()> {
+        let cells: Vec<String> = COLUMNS
+            .iter()
+            .map(|c| match row.get(c) {
+                Some(v) if v.is_finite() => format!("{v}"),
+                _ => String::new(),
+            })
+            .collect();
+        writeln!(self.csv, "{}", cells.join(","))?;
+        self.csv.flush()?;
+        let step = row.get("env_steps").unwrap_or(0.0) as u64;
+        let scalars: Vec<(&str, f64)> =
+            row.values.iter().filter(|(c, _)| *c != "env_steps").copied().collect();
+        self.events.scalars(step, &scalars)?;
+        self.events.flush()?;
+        self.rows.push(row);
+        Ok(())
+    }
+
+    pub fn rows(&self) -> &[Row] {
+        &self.rows
+    }
+
+    /// Redraws `learning_curves.png` and `.svg` from the rows logged so far.
+    pub fn plot(&self, title: &str) -> Result<(), String> {
+        plots::learning_curves(&self.rows, title, &self.root.join("learning_curves"))
+    }
+
+    pub fn write_file(&self, name: &str, bytes: &[u8]) -> std::io::Result<()> {
+        let tmp = self.root.join(format!(".{name}.tmp"));
+        fs::write(&tmp, bytes)?;
+        fs::rename(tmp, self.root.join(name))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_reach_csv_tensorboard_and_plots() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut run = RunDir::create(dir.path(), "seed = 1\n").unwrap();
+        for i in 0..5 {
+            let mut row = Row::default();
+            row.set("env_steps", (i * 1000) as f64).set("updates", (i * 900) as f64);
+            if i % 2 == 0 {
+                row.set("eval_return", i as f64 * 10.0).set("eval_emd", 5.0 - i as f64);
+            }
+            run.log(row).unwrap();
+        }
+        run.plot("test").unwrap();
+        let csv = fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines.len(), 6);
+        assert_eq!(lines[0].split(',').count(), COLUMNS.len());
+        assert!(lines[3].starts_with("2000,1800,"));
+        assert!(dir.path().join("learning_curves.png").metadata().unwrap().len() > 1000);
+        assert!(fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap().contains("<svg"));
+        assert_eq!(fs::read_to_string(dir.path().join("config.toml")).unwrap(), "seed = 1\n");
+    }
+}

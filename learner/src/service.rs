@@ -1,0 +1,530 @@
+//! `cemd-learner run`: the networked learner. Read top to bottom, one loop iteration:
+//!
+//! 1. move what arrived (rewarded batches, or plain transitions for the `env` reward source) into replay;
+//! 2. tell the actors how far they may run ahead ([`Pace`]: the rate limiter's credit);
+//! 3. make one TD3/CEMD update if the rate limiter allows it, broadcasting weights every K updates;
+//! 4. evaluate every E env steps, log a row to the run directory, checkpoint;
+//! 5. stop once `total_env_steps` have been learned from.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use cemd_fabric::channel::Delivery;
+use cemd_fabric::{open_session, Counters, Inbox, Outbox, ZenohArgs};
+use cemd_proto::demos::Demonstrations;
+use cemd_proto::keys::{Component, Keys};
+use cemd_proto::messages::{metrics, Pace, PolicyWeights, RewardedBatch, TransitionBatch};
+use cemd_proto::wire::{decode, encode};
+use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig};
+use serde::{Deserialize, Serialize};
+use zenoh::Wait;
+
+use crate::evaluation::{evaluate, EvalReport, ExpertScoring};
+use crate::rate_limiter::{RateLimiter, RateLimiterConfig};
+use crate::run_dir::{Row, RunDir};
+use crate::{Learner, LearnerConfig, ReplayBuffer, RewardSource, Transition};
+
+/// Everything about the learner process that is not a learning hyperparameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServiceConfig {
+    /// Run id: the `<run>` of every key expression.
+    pub run: String,
+    /// Task, for evaluation episodes (must match the actors').
+    pub env: String,
+    /// Expert demonstrations (NPZ). Required for the `emd` reward source (BC error, true EMD).
+    pub demos: Option<PathBuf>,
+    /// How the expert set is built from the demonstrations (must match the reward server's).
+    pub expert: ExpertConfig,
+    /// Reward mapping (must match the reward server's), for `r_g - r_UB` in evaluation.
+    pub reward: RewardConfig,
+    /// Env steps to learn from; the run ends when they are in replay and the updates have caught up.
+    pub total_env_steps: u64,
+    /// Warm-up, samples per insert and actor slack.
+    pub rate: RateLimiterConfig,
+    /// Broadcast the policy every this many updates.
+    pub broadcast_every: u64,
+    /// Evaluate (and log a row) every this many env steps.
+    pub eval_every: u64,
+    /// Deterministic episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Checkpoint every this many updates (0: only at the end).
+    pub checkpoint_every: u64,
+    /// Where metrics, plots, policy and checkpoints go.
+    pub run_dir: PathBuf,
+    /// Start from `<run_dir>/checkpoint` (replay is not checkpointed: warm-up refills it).
+    pub resume: bool,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        ServiceConfig {
+            run: "default".into(),
+            env: "pendulum-swingup".into(),
+            demos: None,
+            expert: ExpertConfig::default(),
+            reward: RewardConfig::default(),
+            total_env_steps: 100_000,
+            rate: RateLimiterConfig::default(),
+            broadcast_every: 100,
+            eval_every: 5000,
+            eval_episodes: 10,
+            checkpoint_every: 0,
+            run_dir: PathBuf::from("runs/default"),
+            resume: false,
+        }
+    }
+}
+
+/// The learner process's whole configuration, as written to `<run_dir>/config.toml`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    pub learner: LearnerConfig,
+    pub service: ServiceConfig,
+}
+
+/// What a finished run reports (also `<run_dir>/summary.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub wall_s: f64,
+    pub updates_per_s: f64,
+    pub final_eval: Option<EvalReport>,
+    pub malformed: u64,
+    pub policy_path: PathBuf,
+}
+
+/// The episode id in replay: unique per (incarnation, episode) of one actor.
+fn replay_episode(stream: &cemd_proto::messages::StreamId) -> u64 {
+    cemd_actor::rollout::derive_seed(stream.incarnation, stream.episode, 3)
+}
+
+struct Intake {
+    counters: Counters,
+    env_steps: u64,
+    by_actor: std::collections::BTreeMap<u32, u64>,
+    train_returns: Vec<f64>,
+    running_return: std::collections::HashMap<(u32, u64, u64), f64>,
+}
+
+impl Intake {
+    /// Decodes one delivery and inserts its steps; refused messages are counted and dropped.
+    fn take(&mut self, d: &Delivery, source: RewardSource, replay: &mut ReplayBuffer) {
+        let decoded = match source {
+            RewardSource::Emd => {
+                decode::<RewardedBatch>(&d.payload).map(|r| (r.transitions, Some((r.r_g, r.r_ub))))
+            }
+            RewardSource::Env => decode::<TransitionBatch>(&d.payload).map(|t| (t, None)),
+        };
+        let (batch, rewards) = match decoded {
+            Ok(ok) => ok,
+            Err(e) => {
+                tracing::warn!(key = %d.key, error = %e, "dropping malformed message");
+                self.counters.refuse(&e);
+                return;
+            }
+        };
+        if batch.evaluation {
+            self.counters.accept();
+            return;
+        }
+        if batch.obs_dim as usize != replay.obs_dim() || batch.act_dim as usize != replay.act_dim() {
+            let e = format!(
+                "batch of obs {} / act {} for a learner of {} / {}",
+                batch.obs_dim,
+                batch.act_dim,
+                replay.obs_dim(),
+                replay.act_dim()
+            );
+            tracing::warn!(key = %d.key, error = %e, "dropping mis-shaped batch");
+            self.counters.refuse(&e);
+            return;
+        }
+        self.counters.accept();
+        let episode = replay_episode(&batch.stream);
+        let n = batch.steps();
+        let key = (batch.stream.actor, batch.stream.incarnation, batch.stream.episode);
+        for i in 0..n {
+            let (r_g, r_ub) = match &rewards {
+                Some((g, u)) => (g[i], u[i]),
+                None => (batch.env_rewards[i], batch.env_rewards[i]),
+            };
+            let terminal = i + 1 == n && batch.terminated;
+            let pushed = replay.push(Transition {
+                actor: batch.stream.actor,
+                episode,
+                step: batch.first_step + i as u32,
+                obs: batch.observation(i),
+                action: batch.action(i),
+                next_obs: batch.next_observation(i),
+                r_g,
+                r_ub,
+                env_reward: batch.env_rewards[i],
+                terminal,
+            });
+            if let Err(e) = pushed {
+                self.counters.refuse(&e);
+                continue;
+            }
+            self.env_steps += 1;
+            *self.by_actor.entry(batch.stream.actor).or_default() += 1;
+        }
+        let ret = self.running_return.entry(key).or_insert(0.0);
+        *ret += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
+        if batch.ends_episode() {
+            if let Some(r) = self.running_return.remove(&key) {
+                self.train_returns.push(r);
+            }
+        }
+    }
+}
+
+/// Runs the learner until `total_env_steps` are learned from, or `stop` is set.
+pub fn run(
+    config: RunConfig,
+    zenoh: &ZenohArgs,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> anyhow::Result<RunSummary> {
+    let RunConfig { learner: learner_cfg, service } = config.clone();
+    let keys = Keys::new(&service.run)?;
+    let limiter = RateLimiter::new(service.rate).map_err(anyhow::Error::msg)?;
+    anyhow::ensure!(service.broadcast_every > 0, "broadcast_every must be at least 1");
+    anyhow::ensure!(service.eval_every > 0, "eval_every must be at least 1");
+
+    // Everything that can be refused is checked before any work starts.
+    let mut eval_env = cemd_actor::envs::make(&service.env)?;
+    let spec = eval_env.spec().clone();
+    let demos = match &service.demos {
+        Some(path) => Some(Demonstrations::read_npz(path)?),
+        None => None,
+    };
+    if learner_cfg.reward_source == RewardSource::Emd && demos.is_none() {
+        bail!("the emd reward source needs demonstrations: set service.demos (--demos)");
+    }
+    if let Some(d) = &demos {
+        if d.obs_dim != spec.obs_dim || d.act_dim != spec.act_dim {
+            bail!(
+                "demonstrations have obs {} / act {}, `{}` has {} / {}",
+                d.obs_dim,
+                d.act_dim,
+                spec.name,
+                spec.obs_dim,
+                spec.act_dim
+            );
+        }
+    }
+    let mut learner_cfg = learner_cfg;
+    learner_cfg.max_action = spec.action_high.iter().cloned().fold(0.0, f32::max);
+    let mut run_dir = RunDir::create(
+        &service.run_dir,
+        &toml::to_string(&RunConfig { learner: learner_cfg.clone(), service: service.clone() })?,
+    )?;
+    let mut learner = if service.resume {
+        Learner::load_checkpoint(&run_dir.checkpoint_dir()).context("resuming from the checkpoint")?
+    } else {
+        Learner::new(&learner_cfg, spec.obs_dim, spec.act_dim)?
+    };
+    let scoring = match &demos {
+        Some(d) => {
+            learner.set_expert_demos(&d.observations, &d.actions)?;
+            let expert = ExpertSet::build(d, &service.expert, learner_cfg.seed)?;
+            Some(ExpertScoring { expert: Arc::new(expert), reward: service.reward.clone() })
+        }
+        None => None,
+    };
+    let mut replay = ReplayBuffer::new(learner_cfg.replay_capacity, spec.obs_dim, spec.act_dim);
+
+    // The fabric.
+    let session = open_session(zenoh)?;
+    let inbox = match learner_cfg.reward_source {
+        RewardSource::Emd => Inbox::subscribe(&session, &keys.all_rewarded())?,
+        RewardSource::Env => Inbox::subscribe(&session, &keys.all_transitions())?,
+    };
+    let policy_out = Outbox::declare(&session, &keys.policy())?;
+    let pace_out = Outbox::declare(&session, &keys.pace())?;
+    let metrics_out = Outbox::declare(&session, &keys.metrics(Component::Learner, "0")?)?;
+    let latest_policy: Arc<Mutex<Option<Vec<u8>>>> = Arc::new(Mutex::new(None));
+    let served = latest_policy.clone();
+    let policy_key = keys.policy();
+    let _queryable = session
+        .declare_queryable(keys.policy())
+        .callback(move |query| {
+            let latest = served.lock().map(|p| p.clone()).unwrap_or(None);
+            if let Some(bytes) = latest {
+                let _ = query.reply(policy_key.clone(), bytes).wait();
+            }
+        })
+        .wait()
+        .map_err(anyhow::Error::msg)?;
+
+    // Declared after the subscriptions: whoever sees this token knows batches will reach us.
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive(Component::Learner, "0")?)
+        .wait()
+        .map_err(anyhow::Error::msg)?;
+    let started = Instant::now();
+    let mut intake = Intake {
+        counters: Counters::default(),
+        env_steps: 0,
+        by_actor: Default::default(),
+        train_returns: Vec::new(),
+        running_return: Default::default(),
+    };
+    let mut version = 0u64;
+    let mut next_eval = service.eval_every;
+    let mut last_pace = Instant::now() - Duration::from_secs(1);
+    let mut last_metrics = Instant::now();
+    let mut window_start = (Instant::now(), 0u64, 0u64);
+    let mut last_eval: Option<EvalReport> = None;
+    let broadcast = |learner: &Learner, version: u64| -> anyhow::Result<()> {
+        let message = PolicyWeights {
+            run: keys.run().to_string(),
+            version,
+            learner_step: learner.num_updates(),
+            safetensors: learner.export_policy(version)?,
+        };
+        let bytes = encode(&message);
+        policy_out.put_bytes(bytes.clone())?;
+        if let Ok(mut slot) = latest_policy.lock() {
+            *slot = Some(bytes);
+        }
+        Ok(())
+    };
+    let bar = indicatif::ProgressBar::new(service.total_env_steps);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} env steps {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    if std::env::var_os("CEMD_NO_PROGRESS").is_some() {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+
+    loop {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            tracing::info!("stop requested");
+            break;
+        }
+        // 1. Intake: block briefly only when there is nothing else to do.
+        let may_update = limiter.can_update(intake.env_steps, learner.num_updates());
+        let first = if may_update { inbox.try_recv() } else { inbox.recv_timeout(Duration::from_millis(20)) };
+        if let Some(d) = first {
+            intake.take(&d, learner_cfg.reward_source, &mut replay);
+            while let Some(d) = inbox.try_recv() {
+                intake.take(&d, learner_cfg.reward_source, &mut replay);
+            }
+        }
+        bar.set_position(intake.env_steps.min(service.total_env_steps));
+
+        // 2. Pace the actors.
+        if last_pace.elapsed() >= Duration::from_millis(50) {
+            let allowed = limiter.inserts_allowed(learner.num_updates()).min(service.total_env_steps);
+            pace_out.put(&Pace {
+                env_steps_received: intake.env_steps,
+                env_steps_allowed: allowed,
+                learner_step: learner.num_updates(),
+                received_by_actor: intake.by_actor.iter().map(|(a, n)| (*a, *n)).collect(),
+            })?;
+            last_pace = Instant::now();
+        }
+
+        // 3. Learn.
+        if limiter.can_update(intake.env_steps, learner.num_updates()) && !replay.is_empty() {
+            learner.update(&replay)?;
+            if learner.num_updates() == 1 || learner.num_updates() % service.broadcast_every == 0 {
+                version += 1;
+                broadcast(&learner, version)?;
+            }
+            if service.checkpoint_every > 0 && learner.num_updates() % service.checkpoint_every == 0 {
+                learner.save_checkpoint(&run_dir.checkpoint_dir())?;
+            }
+        }
+
+        // 4. Evaluate and log.
+        let caught_up = !limiter.can_update(intake.env_steps, learner.num_updates());
+        let finished = intake.env_steps >= service.total_env_steps && caught_up;
+        if (intake.env_steps >= next_eval && caught_up) || finished {
+            next_eval = (intake.env_steps / service.eval_every + 1) * service.eval_every;
+            let report = evaluate(
+                eval_env.as_mut(),
+                &learner.policy()?,
+                service.eval_episodes,
+                learner_cfg.seed ^ 0xE7A1,
+                scoring.as_ref(),
+            )?;
+            let m = learner.metrics()?;
+            let (t0, steps0, updates0) = window_start;
+            let dt = t0.elapsed().as_secs_f64().max(1e-9);
+            let mut row = Row::default();
+            row.set("env_steps", intake.env_steps as f64)
+                .set("updates", learner.num_updates() as f64)
+                .set("wall_s", started.elapsed().as_secs_f64())
+                .set("updates_per_s", (learner.num_updates() - updates0) as f64 / dt)
+                .set("env_steps_per_s", (intake.env_steps - steps0) as f64 / dt)
+                .set("replay_size", replay.len() as f64)
+                .set("eval_return", report.mean_return)
+                .set("eval_return_std", report.std_return)
+                .set("eval_progress", report.mean_progress)
+                .set("malformed", intake.counters.malformed as f64);
+            let optional = [
+                ("critic_loss_g", m.loss_g),
+                ("critic_loss_ub", m.loss_ub),
+                ("critic_loss_lb", m.loss_lb),
+                ("actor_loss", m.actor_loss),
+                ("mean_q", m.mean_q),
+                ("mean_lb_violation", m.lb_gap),
+                ("bc_error", m.bc_error),
+            ];
+            for (column, value) in optional {
+                if let Some(v) = value {
+                    row.set(column, v as f64);
+                }
+            }
+            if let Some(v) = report.mean_emd {
+                row.set("eval_emd", v);
+            }
+            if let Some(v) = report.mean_rg_minus_rub {
+                row.set("eval_rg_minus_rub", v);
+            }
+            if !intake.train_returns.is_empty() {
+                row.set(
+                    "train_return",
+                    intake.train_returns.iter().sum::<f64>() / intake.train_returns.len() as f64,
+                );
+                intake.train_returns.clear();
+            }
+            run_dir.log(row)?;
+            if let Err(e) = run_dir.plot(&format!("{} ({})", spec.name, service.run)) {
+                tracing::warn!(error = %e, "could not draw the learning curves");
+            }
+            bar.set_message(format!(
+                "return {:.1} emd {}",
+                report.mean_return,
+                report.mean_emd.map(|e| format!("{e:.3}")).unwrap_or_else(|| "-".into())
+            ));
+            let record = serde_json::json!({
+                "kind": "evaluation",
+                "env_steps": intake.env_steps,
+                "updates": learner.num_updates(),
+                "eval": &report,
+                "train": &m,
+            });
+            metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
+            last_eval = Some(report);
+            window_start = (Instant::now(), intake.env_steps, learner.num_updates());
+        }
+        if last_metrics.elapsed() >= Duration::from_secs(1) {
+            let record = serde_json::json!({
+                "kind": "progress",
+                "env_steps": intake.env_steps,
+                "updates": learner.num_updates(),
+                "replay": replay.len(),
+                "policy_version": version,
+                "received": &intake.counters,
+                "last_eval_return": last_eval.as_ref().map(|e| e.mean_return),
+                "last_eval_emd": last_eval.as_ref().and_then(|e| e.mean_emd),
+            });
+            metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
+            last_metrics = Instant::now();
+        }
+        if finished {
+            break;
+        }
+    }
+
+    // 5. Leave the results.
+    bar.finish_and_clear();
+    let policy_bytes = learner.policy()?.to_safetensors(version.max(1));
+    run_dir.write_file("policy.safetensors", &policy_bytes)?;
+    learner.save_checkpoint(&run_dir.checkpoint_dir())?;
+    let wall = started.elapsed().as_secs_f64();
+    let summary = RunSummary {
+        env_steps: intake.env_steps,
+        updates: learner.num_updates(),
+        wall_s: wall,
+        updates_per_s: learner.num_updates() as f64 / wall.max(1e-9),
+        final_eval: last_eval,
+        malformed: intake.counters.malformed,
+        policy_path: run_dir.root().join("policy.safetensors"),
+    };
+    run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    let done = serde_json::json!({"kind": "finished", "summary": &summary});
+    metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &done))?;
+    Ok(summary)
+}
+
+/// `cemd-learner run`: a config file and flags that override it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// A learner config (TOML) with `[learner]` and `[service]` tables ([`RunConfig`]).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub run: Option<String>,
+    #[arg(long)]
+    pub env: Option<String>,
+    #[arg(long)]
+    pub demos: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    pub variant: Option<crate::Variant>,
+    #[arg(long, value_enum)]
+    pub reward_source: Option<RewardSource>,
+    /// Env steps to learn from.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Resume from `<run_dir>/checkpoint`.
+    #[arg(long)]
+    pub resume: bool,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+impl RunArgs {
+    pub fn resolve(&self) -> anyhow::Result<RunConfig> {
+        let mut c: RunConfig = match &self.config {
+            Some(path) => {
+                let text =
+                    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                toml::from_str(&text)
+                    .with_context(|| format!("{} is not a valid learner config", path.display()))?
+            }
+            None => RunConfig::default(),
+        };
+        if let Some(v) = &self.run {
+            c.service.run = v.clone();
+        }
+        if let Some(v) = &self.env {
+            c.service.env = v.clone();
+        }
+        if let Some(v) = &self.demos {
+            c.service.demos = Some(v.clone());
+        }
+        if let Some(v) = self.variant {
+            c.learner.variant = v;
+        }
+        if let Some(v) = self.reward_source {
+            c.learner.reward_source = v;
+        }
+        if let Some(v) = self.steps {
+            c.service.total_env_steps = v;
+        }
+        if let Some(v) = self.seed {
+            c.learner.seed = v;
+        }
+        if let Some(v) = &self.run_dir {
+            c.service.run_dir = v.clone();
+        }
+        if self.resume {
+            c.service.resume = true;
+        }
+        Ok(c)
+    }
+}

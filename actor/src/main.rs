@@ -20,6 +20,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Act on the Zenoh fabric: step K environments with the latest policy and publish transitions.
+    Run(Box<cemd_actor::service::RunArgs>),
     /// Step random actions on one thread (resets included) and print env steps/s.
     Bench {
         /// Task name from `envs`, or `mjcf:<path>`.
@@ -59,6 +61,12 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::Envs { json } => list_envs(json),
+        Command::Run(args) => {
+            let stop = cemd_fabric::stop_flag()?;
+            let steps = cemd_actor::service::run(&args.resolve()?, &args.zenoh, stop)?;
+            tracing::info!(steps, "actor stopped");
+            Ok(())
+        }
         Command::Bench { env, steps, seed } => {
             let mut env = envs::make(&env)?;
             let report = bench::run(env.as_mut(), steps, seed)?;

@@ -24,6 +24,8 @@ pub struct UpConfig {
     pub actors: usize,
     /// Environments per actor process.
     pub envs_per_actor: usize,
+    /// Compute threads of the learner (its matmuls); actors and reward server use one each.
+    pub learner_threads: usize,
     /// Seed of the run: learner, actors and expert-set selection derive theirs from it.
     pub seed: u64,
     /// Expert demonstrations (NPZ); required unless `learner.reward_source = "env"`.
@@ -59,6 +61,7 @@ impl Default for UpConfig {
             env: "pendulum-swingup".into(),
             actors: 2,
             envs_per_actor: 1,
+            learner_threads: 1,
             seed: 0,
             demos: None,
             run_dir: PathBuf::from("runs/cemd"),

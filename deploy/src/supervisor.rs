@@ -37,13 +37,21 @@ pub fn log_tail(path: &Path, lines: usize) -> String {
 }
 
 impl Supervisor {
-    /// Starts `program args...` with stdout and stderr appended to `log`.
-    pub fn spawn(&mut self, name: &str, program: &Path, args: &[String], log: &Path) -> anyhow::Result<()> {
+    /// Starts `program args...` with extra environment `vars` and stdout and stderr in `log`.
+    pub fn spawn(
+        &mut self,
+        name: &str,
+        program: &Path,
+        args: &[String],
+        vars: &[(&str, String)],
+        log: &Path,
+    ) -> anyhow::Result<()> {
         let out = File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone()?;
         let process = Command::new(program)
             .args(args)
             .env("CEMD_NO_PROGRESS", "1")
+            .envs(vars.iter().map(|(k, v)| (*k, v.as_str())))
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)

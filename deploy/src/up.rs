@@ -63,6 +63,7 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     // Refuse what can be refused before anything starts.
     let keys = Keys::new(&config.run)?;
     anyhow::ensure!(config.actors >= 1, "actors must be at least 1");
+    anyhow::ensure!(config.learner_threads >= 1, "learner_threads must be at least 1");
     let env = cemd_actor::envs::make(&config.env)?;
     let horizon = env.spec().horizon;
     if config.uses_reward_server() {
@@ -99,7 +100,10 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         let mut args =
             vec!["component".to_string(), kind.to_string(), "--config".into(), path.display().to_string()];
         args.extend(child_zenoh.iter().cloned());
-        children.spawn(name, &exe, &args, &config.run_dir.join("logs").join(format!("{name}.log")))
+        // The learner's matmul threads; every other component is single-threaded by design.
+        let vars =
+            [("RAYON_NUM_THREADS", if kind == "learner" { config.learner_threads } else { 1 }.to_string())];
+        children.spawn(name, &exe, &args, &vars, &config.run_dir.join("logs").join(format!("{name}.log")))
     };
     let await_alive = |children: &mut Supervisor, component: Component, count: usize| -> anyhow::Result<()> {
         let key = keys.all_alive(component);

@@ -281,6 +281,7 @@ pub fn run(
     let mut last_metrics = Instant::now();
     let mut window_start = (Instant::now(), 0u64, 0u64);
     let mut last_eval: Option<EvalReport> = None;
+    let mut last_eval_at: Option<u64> = None;
     let broadcast = |learner: &Learner, version: u64| -> anyhow::Result<()> {
         let message = PolicyWeights {
             run: keys.run().to_string(),
@@ -347,7 +348,14 @@ pub fn run(
         // 4. Evaluate and log.
         let caught_up = !limiter.can_update(intake.env_steps, learner.num_updates());
         let finished = intake.env_steps >= service.total_env_steps && caught_up;
-        if (intake.env_steps >= next_eval && caught_up) || finished {
+        // Due once the updates owed to `next_eval` env steps are made, so every evaluation point
+        // sits at the same (env steps, updates) however fast the actors run.
+        let due =
+            intake.env_steps >= next_eval && learner.num_updates() >= limiter.updates_allowed(next_eval);
+        // The last evaluation may already stand at the final env-step count.
+        let evaluated_here = last_eval_at == Some(intake.env_steps);
+        if due || (finished && !evaluated_here) {
+            last_eval_at = Some(intake.env_steps);
             next_eval = (intake.env_steps / service.eval_every + 1) * service.eval_every;
             let report = evaluate(
                 eval_env.as_mut(),

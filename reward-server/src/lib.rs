@@ -5,13 +5,14 @@
 //! - [`greedy`]: per-episode greedy coupling (paper eq. 3) and its lower bound (eq. 6), one stream each.
 //! - [`exact`]: exact optimal transport between uniform masses (the paper's "true EMD", Table 2).
 //! - [`score`]: the offline `score` command's computation.
+//! - [`streams`]: per-(actor, episode) stream bookkeeping: in-order batches or the episode is dropped.
+//! - [`service`]: `cemd-reward-server run`, the rewarder on the Zenoh fabric.
 
 pub mod exact;
 pub mod expert;
 pub mod greedy;
 pub mod reward;
 pub mod score;
-#[cfg(feature = "service")]
 pub mod service;
 pub mod streams;
 

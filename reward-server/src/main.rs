@@ -23,6 +23,8 @@ enum Command {
     /// Exact EMD between all atoms ([observation, action] rows) of two NPZ files, as they are: no
     /// subsampling, no standardisation. `--repeat` times it (for `bench/pot_emd.py`).
     ExactEmd(ExactEmdArgs),
+    /// Serve rewards over Zenoh: one greedy coupling per (actor, episode) stream.
+    Run(cemd_reward_server::service::RunArgs),
 }
 
 #[derive(Args)]
@@ -93,6 +95,10 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Score(args) => run_score(args),
         Command::ExactEmd(args) => run_exact_emd(args),
+        Command::Run(args) => {
+            let stop = cemd_fabric::stop_flag()?;
+            cemd_reward_server::service::run(&args.resolve()?, &args.zenoh, stop)
+        }
     }
 }
 

@@ -62,7 +62,12 @@ fn a_late_actor_fetches_the_newest_policy_and_follows_new_versions() {
     let mut actor = start_actor(&router, run, 3);
     router.await_alive(&format!("cemd/{run}/alive/actor/3"), Duration::from_secs(30));
 
-    let free = Pace { env_steps_received: 0, env_steps_allowed: u64::MAX / 2, learner_step: 0 };
+    let free = Pace {
+        env_steps_received: 0,
+        env_steps_allowed: u64::MAX / 2,
+        learner_step: 0,
+        received_by_actor: vec![],
+    };
     let mut got = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut sent_v2 = false;
@@ -98,7 +103,8 @@ fn the_pace_message_holds_actors_back() {
     let early = collect(&inbox, Duration::from_secs(1), transitions, |_| false);
     assert!(early.is_empty(), "the actor ran before any learner paced it");
     // Allow 120 steps: the actor must stop there (plus at most one batch in flight).
-    let allowed = Pace { env_steps_received: 0, env_steps_allowed: 120, learner_step: 0 };
+    let allowed =
+        Pace { env_steps_received: 0, env_steps_allowed: 120, learner_step: 0, received_by_actor: vec![] };
     let mut steps = 0usize;
     for _ in 0..20 {
         pace.put(&allowed).unwrap();

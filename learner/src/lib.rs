@@ -11,31 +11,26 @@
 //! - [`checkpoint`]: save / resume.
 //! - [`allocator`]: malloc tuning for the update's temporaries.
 //! - [`bench`]: the `cemd-learner bench` speed measurement.
+//!
+//! The networked learner (`cemd-learner run`): [`service`] (the loop), [`rate_limiter`],
+//! [`evaluation`], [`run_dir`] with [`tensorboard`] and [`plots`].
 
 pub mod allocator;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod evaluation;
 pub mod kernels;
 pub mod learner;
 pub mod loss;
 pub mod matmul;
 pub mod metrics;
 pub mod mlp;
-pub mod replay;
-
-// The networked learner (`cemd-learner run`): rate limiter, evaluation, run directory, service loop.
-#[cfg(feature = "service")]
-pub mod evaluation;
-#[cfg(feature = "service")]
 pub mod plots;
-#[cfg(feature = "service")]
 pub mod rate_limiter;
-#[cfg(feature = "service")]
+pub mod replay;
 pub mod run_dir;
-#[cfg(feature = "service")]
 pub mod service;
-#[cfg(feature = "service")]
 pub mod tensorboard;
 
 pub use config::{LearnerConfig, LossWeights, RewardSource, Variant};

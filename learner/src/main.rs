@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Measure full CEMD updates per second on random replay data.
     Bench(BenchArgs),
+    /// Learn on the Zenoh fabric: rewarded batches in, policy broadcasts out, a run directory.
+    Run(Box<cemd_learner::service::RunArgs>),
 }
 
 #[derive(clap::Args)]
@@ -82,5 +84,11 @@ fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
     match Cli::parse().command {
         Command::Bench(args) => bench(&args),
+        Command::Run(args) => {
+            let stop = cemd_fabric::stop_flag()?;
+            let summary = cemd_learner::service::run(args.resolve()?, &args.zenoh, stop)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
     }
 }

@@ -8,8 +8,7 @@
 //! `CANDLE_NUM_THREADS` / `RAYON_NUM_THREADS`), splitting the 32-column panels of the output. Its
 //! workers spin between calls (low latency on dedicated cores; on oversubscribed cores prefer one
 //! thread). rayon's pool measured slower here: 174 against 208 updates/s on two threads.
-// AVX-512 intrinsics are stable since Rust 1.89; the workspace's toolchain is newer than its declared MSRV.
-#![allow(clippy::incompatible_msrv)]
+// AVX-512 intrinsics are stable since Rust 1.89, the workspace's MSRV.
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 

@@ -205,7 +205,7 @@ impl Learner {
         self.num_updates += 1;
         let terms = self.critic_step(batch)?;
         self.window.add_critic(&terms);
-        if self.num_updates % self.cfg.policy_delay == 0 {
+        if self.num_updates.is_multiple_of(self.cfg.policy_delay) {
             let actor_loss = self.actor_step(batch)?;
             self.window.add_actor(actor_loss);
             polyak(&self.critic_target, &self.critic, self.cfg.tau)?;

@@ -162,7 +162,7 @@ impl<T: Scalar> Demonstrations<T> {
         if self.obs_dim == 0 {
             return Err(DemosProblem::LengthMismatch("obs_dim is 0".into()));
         }
-        if self.observations.len() % self.obs_dim != 0 {
+        if !self.observations.len().is_multiple_of(self.obs_dim) {
             return Err(DemosProblem::LengthMismatch(format!(
                 "observations hold {} values, not a multiple of obs_dim {}",
                 self.observations.len(),

@@ -130,8 +130,8 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
                                 ))?;
                             }
                             if !rewarded.transitions.evaluation {
-                                if !outboxes.contains_key(&actor) {
-                                    outboxes.insert(actor, Outbox::declare(&session, &keys.rewarded(actor))?);
+                                if let std::collections::hash_map::Entry::Vacant(e) = outboxes.entry(actor) {
+                                    e.insert(Outbox::declare(&session, &keys.rewarded(actor))?);
                                 }
                                 outboxes[&actor].put(rewarded.as_ref())?;
                             }

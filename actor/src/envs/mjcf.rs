@@ -108,9 +108,11 @@ pub fn parse_name(name: &str) -> Result<(String, MjcfSettings), EnvError> {
                     settings.solver_iterations = count;
                 }
             }
-            other => return Err(bad(format!(
+            other => {
+                return Err(bad(format!(
                 "unknown setting `{other}` (known: forward, alive, ctrl, fall, noise, horizon, iterations)"
-            ))),
+            )))
+            }
         }
     }
     Ok((path.to_string(), settings))

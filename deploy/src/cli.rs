@@ -36,6 +36,8 @@ pub enum Command {
     },
     /// Expert, 5 demonstrations, CEMD-4 with 2 actors, and a table: the method end to end.
     Quickstart(crate::quickstart::QuickstartArgs),
+    /// Rewarded transitions per second through Zenoh and a reward-server process.
+    BenchRewards(crate::bench::BenchRewardsArgs),
     /// Run one component in this process (what `cemd up` starts its children with).
     #[command(hide = true)]
     Component(ComponentArgs),
@@ -229,6 +231,15 @@ pub fn main() -> anyhow::Result<()> {
             println!("plot:    {}", args.run_dir.join("quickstart.png").display());
         }
         Command::Component(args) => run_component(&args, stop)?,
+        Command::BenchRewards(args) => {
+            let dir = std::env::temp_dir().join(format!("cemd-bench-{}", std::process::id()));
+            let rate = crate::bench::bench_rewards(&args, &dir)?;
+            let _ = std::fs::remove_dir_all(&dir);
+            println!(
+                "cemd bench-rewards obs {} act {} actors {} batch {} horizon {}: rewarded transitions/s: {rate:.0}",
+                args.obs, args.act, args.actors, args.batch_steps, args.horizon
+            );
+        }
     }
     Ok(())
 }

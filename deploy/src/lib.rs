@@ -2,6 +2,7 @@
 //! demonstration recording and the quickstart. Components run as child processes of the same
 //! executable (`cemd component ...`), so one binary carries the whole system.
 
+pub mod bench;
 pub mod cli;
 pub mod config;
 pub mod demos;

@@ -22,11 +22,12 @@ use crate::up::up;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct QuickstartArgs {
-    /// Task: `pendulum-swingup` or `inverted-pendulum`.
-    #[arg(long, default_value = "pendulum-swingup")]
+    /// Task: `inverted-pendulum` (default: TD3 masters it in a few thousand steps, so the
+    /// whole quickstart fits in minutes on two cores) or `pendulum-swingup` (needs far more steps).
+    #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
     /// Env steps of expert training.
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = 5_000)]
     pub expert_steps: u64,
     /// Env steps of CEMD-4 training.
     #[arg(long, default_value_t = 20_000)]

@@ -26,8 +26,7 @@ fn write_toml(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
 
 /// Reads a TOML file into a config struct, naming the file in any error.
 pub fn load_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    toml::from_str(&text).with_context(|| format!("{} is not a valid config", path.display()))
+    Ok(cemd_proto::config_file::load_toml(path)?)
 }
 
 /// The progress line: what the metrics topic last said.

@@ -498,12 +498,7 @@ pub struct RunArgs {
 impl RunArgs {
     pub fn resolve(&self) -> anyhow::Result<RunConfig> {
         let mut c: RunConfig = match &self.config {
-            Some(path) => {
-                let text =
-                    std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-                toml::from_str(&text)
-                    .with_context(|| format!("{} is not a valid learner config", path.display()))?
-            }
+            Some(path) => cemd_proto::config_file::load_toml(path)?,
             None => RunConfig::default(),
         };
         if let Some(v) = &self.run {

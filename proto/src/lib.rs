@@ -5,7 +5,9 @@
 //! - [`keys`]: every Zenoh key expression.
 //! - [`demos`]: the demonstrations file format (NPZ).
 //! - [`policy`]: the policy network's shape, its safetensors encoding and its forward pass.
+//! - [`config_file`]: reading component config files (TOML).
 
+pub mod config_file;
 pub mod demos;
 pub mod keys;
 pub mod messages;

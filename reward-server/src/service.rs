@@ -208,13 +208,7 @@ pub struct RunArgs {
 impl RunArgs {
     pub fn resolve(&self) -> anyhow::Result<ServerConfig> {
         let mut c: ServerConfig = match &self.config {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
-                toml::from_str(&text).map_err(|e| {
-                    anyhow::anyhow!("{} is not a valid reward-server config: {e}", path.display())
-                })?
-            }
+            Some(path) => cemd_proto::config_file::load_toml(path)?,
             None => ServerConfig::default(),
         };
         if let Some(v) = &self.run {

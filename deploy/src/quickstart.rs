@@ -27,10 +27,10 @@ pub struct QuickstartArgs {
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
     /// Env steps of expert training.
-    #[arg(long, default_value_t = 5_000)]
+    #[arg(long, default_value_t = 20_000)]
     pub expert_steps: u64,
     /// Env steps of CEMD-4 training.
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = 30_000)]
     pub imitation_steps: u64,
     /// Demonstration episodes.
     #[arg(long, default_value_t = 5)]
@@ -94,7 +94,9 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
 
     eprintln!("[2/4] recording {} expert demonstrations", args.demos);
     let demos_path = args.run_dir.join("demos.npz");
-    let recorded = record(&args.env, &expert_run.policy_path, args.demos, args.seed ^ 0xD3, &demos_path)?;
+    // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
+    let expert_policy = expert_run.best_policy_path.clone().unwrap_or(expert_run.policy_path.clone());
+    let recorded = record(&args.env, &expert_policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
     tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
 
     eprintln!(
@@ -123,20 +125,12 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         reward: RewardConfig { horizon, ..agent_cfg.reward.clone() },
     };
     let eval_seed = args.seed ^ 0x5EED;
-    let expert = evaluate(
-        env.as_mut(),
-        &load_policy(&expert_run.policy_path)?,
-        args.eval_episodes,
-        eval_seed,
-        Some(&scoring),
-    )?;
-    let agent = evaluate(
-        env.as_mut(),
-        &load_policy(&agent_run.policy_path)?,
-        args.eval_episodes,
-        eval_seed,
-        Some(&scoring),
-    )?;
+    let expert =
+        evaluate(env.as_mut(), &load_policy(&expert_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
+    // The agent is selected by true EMD to the demonstrations alone (it never sees the env reward).
+    let agent_policy = agent_run.best_policy_path.clone().unwrap_or(agent_run.policy_path.clone());
+    let agent =
+        evaluate(env.as_mut(), &load_policy(&agent_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
     let summary = QuickstartSummary {
         env: args.env.clone(),
         expert_return: expert.mean_return,

@@ -95,7 +95,22 @@ pub struct RunSummary {
     pub updates_per_s: f64,
     pub final_eval: Option<EvalReport>,
     pub malformed: u64,
+    /// The policy at the end of the run.
     pub policy_path: PathBuf,
+    /// The best evaluated policy by the run's own criterion (see [`selection_score`]), and when.
+    pub best_policy_path: Option<PathBuf>,
+    pub best_eval: Option<EvalReport>,
+    pub best_at_env_steps: Option<u64>,
+}
+
+/// Model selection without peeking at what the run must not know: an expert (env reward) is
+/// selected by its evaluation return; an imitator (EMD reward) by its true EMD to the
+/// demonstrations, never by the environment's return. Higher is better.
+pub fn selection_score(source: RewardSource, report: &EvalReport) -> Option<f64> {
+    match source {
+        RewardSource::Env => Some(report.mean_return),
+        RewardSource::Emd => report.mean_emd.map(|emd| -emd),
+    }
 }
 
 /// The episode id in replay: unique per (incarnation, episode) of one actor.
@@ -282,6 +297,7 @@ pub fn run(
     let mut window_start = (Instant::now(), 0u64, 0u64);
     let mut last_eval: Option<EvalReport> = None;
     let mut last_eval_at: Option<u64> = None;
+    let mut best: Option<(f64, EvalReport, u64)> = None;
     let broadcast = |learner: &Learner, version: u64| -> anyhow::Result<()> {
         let message = PolicyWeights {
             run: keys.run().to_string(),
@@ -422,6 +438,14 @@ pub fn run(
                 "train": &m,
             });
             metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
+            let score = selection_score(learner_cfg.reward_source, &report);
+            if let Some(score) = score.filter(|s| best.as_ref().is_none_or(|(b, _, _)| s > b)) {
+                run_dir.write_file(
+                    "best_policy.safetensors",
+                    &learner.policy()?.to_safetensors(version.max(1)),
+                )?;
+                best = Some((score, report.clone(), intake.env_steps));
+            }
             last_eval = Some(report);
             window_start = (Instant::now(), intake.env_steps, learner.num_updates());
         }
@@ -458,6 +482,9 @@ pub fn run(
         final_eval: last_eval,
         malformed: intake.counters.malformed,
         policy_path: run_dir.root().join("policy.safetensors"),
+        best_policy_path: best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
+        best_at_env_steps: best.as_ref().map(|b| b.2),
+        best_eval: best.map(|b| b.1),
     };
     run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
     let done = serde_json::json!({"kind": "finished", "summary": &summary});

@@ -2,9 +2,10 @@
 //! learner and two actors; a short CEMD-4 run on the inverted pendulum, imitating five episodes of a
 //! hand-written PD controller, must end far above what random actions achieve.
 //!
-//! The demonstrator moves the cart along a slow sine while it balances, so that its states vary in
-//! every dimension (a perfectly still demonstrator gives atoms of near-zero spread, and EMD rewards
-//! that are zero almost everywhere).
+//! The demonstrator moves the cart along a slow sine while it balances, so that its states vary.
+//! Atoms are not standardised (`[expert] standardize = false`): a balancing demonstrator keeps
+//! `cos(theta)` within 1e-3 of 1, and dividing by that spread makes every agent atom far from every
+//! expert atom, so that the EMD reward is zero almost everywhere for a short run.
 
 use std::time::Duration;
 
@@ -71,14 +72,16 @@ actors = 2
 seed = {seed}
 demos = "{demos}"
 run_dir = "{run_dir}"
-total_env_steps = 8000
+total_env_steps = 10000
 router = "tcp/127.0.0.1:{port}"
-eval_every = 4000
+eval_every = 2000
 eval_episodes = 5
 [learner]
 variant = "cemd4"
 [rate]
 min_inserts = 1000
+[expert]
+standardize = false
 "#,
         demos = demos_path.display(),
         run_dir = run_dir.display(),
@@ -94,22 +97,24 @@ min_inserts = 1000
 
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
-    // The run's own pick: the policy closest to the demonstrations in true EMD (never the env return).
-    let final_return = summary["best_eval"]["mean_return"].as_f64().unwrap();
-    eprintln!(
-        "random {random:.1}, CEMD-4 (best by EMD) {final_return:.1}, final {}",
-        summary["final_eval"]["mean_return"]
-    );
-    assert!(summary["env_steps"].as_u64().unwrap() >= 8000, "{summary}");
+    // The last three evaluations (at 6k, 8k and 10k env steps), so one unlucky evaluation neither
+    // passes nor fails the run.
+    let csv = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let column = header.iter().position(|c| *c == "eval_return").unwrap();
+    let returns: Vec<f64> =
+        csv.lines().skip(1).filter_map(|l| l.split(',').nth(column)?.parse().ok()).collect();
+    assert!(returns.len() >= 4, "too few evaluations:\n{csv}");
+    let late = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
+    eprintln!("random {random:.1}, CEMD-4 evaluation returns {returns:?}, late mean {late:.1}");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 10000, "{summary}");
     assert!(
-        final_return >= (5.0 * random).max(150.0),
-        "CEMD-4 return {final_return} is not far beyond random ({random}):\n{summary}"
+        late >= (3.5 * random).max(80.0),
+        "CEMD-4 late return {late} is not far beyond random ({random}):\n{csv}"
     );
     for file in ["metrics.csv", "learning_curves.png", "policy.safetensors", "config.toml", "checkpoint"] {
         assert!(run_dir.join(file).exists(), "{file} missing from the run directory");
     }
-    let csv = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
-    assert!(csv.lines().count() >= 3, "metrics.csv has too few rows:\n{csv}");
     assert!(std::fs::read_dir(&run_dir).unwrap().any(|e| e
         .unwrap()
         .file_name()

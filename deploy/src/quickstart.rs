@@ -27,7 +27,7 @@ pub struct QuickstartArgs {
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
     /// Env steps of expert training.
-    #[arg(long, default_value_t = 20_000)]
+    #[arg(long, default_value_t = 10_000)]
     pub expert_steps: u64,
     /// Env steps of CEMD-4 training.
     #[arg(long, default_value_t = 30_000)]
@@ -84,8 +84,11 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
 
     eprintln!("[1/4] training a TD3 expert on {} ({} env steps)", args.env, args.expert_steps);
+    // TD3 masters the task within a few thousand updates and then oscillates, so the expert is
+    // evaluated often and its best-evaluated policy records the demonstrations.
     let expert_cfg = UpConfig {
         actors: 1,
+        eval_every: 1000,
         total_env_steps: args.expert_steps,
         learner: LearnerConfig { reward_source: RewardSource::Env, ..Default::default() },
         ..phase_config(args, "expert")

@@ -352,8 +352,10 @@ pub fn run(
         // 3. Learn.
         if limiter.can_update(intake.env_steps, learner.num_updates()) && !replay.is_empty() {
             learner.update(&replay)?;
-            if learner.num_updates() == 1 || learner.num_updates() % service.broadcast_every == 0 {
-                version += 1;
+            // The version is the update count, so it keeps increasing across a --resume and actors
+            // (which only take newer versions) follow a resumed learner.
+            if version == 0 || learner.num_updates() % service.broadcast_every == 0 {
+                version = learner.num_updates();
                 broadcast(&learner, version)?;
             }
             if service.checkpoint_every > 0 && learner.num_updates() % service.checkpoint_every == 0 {

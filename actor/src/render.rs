@@ -54,8 +54,6 @@ pub enum RenderError {
     Env(#[from] EnvError),
     #[error(transparent)]
     Policy(#[from] PolicyError),
-    #[error("the policy is for observations of {policy_obs} and actions of {policy_act}, but {env} has {env_obs} and {env_act}")]
-    PolicyShape { env: String, env_obs: usize, env_act: usize, policy_obs: usize, policy_act: usize },
     #[error("cannot write {path}: {reason}")]
     Write { path: PathBuf, reason: String },
     #[error("the episode produced no frame")]
@@ -105,16 +103,7 @@ pub fn record(
 ) -> Result<Film, RenderError> {
     let spec = env.spec().clone();
     if let Some(policy) = policy {
-        let p = policy.spec();
-        if p.obs_dim != spec.obs_dim || p.act_dim != spec.act_dim {
-            return Err(RenderError::PolicyShape {
-                env: spec.name.clone(),
-                env_obs: spec.obs_dim,
-                env_act: spec.act_dim,
-                policy_obs: p.obs_dim,
-                policy_act: p.act_dim,
-            });
-        }
+        policy.check_fits(spec.obs_dim, spec.act_dim)?;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let max_steps = config.max_steps.unwrap_or(spec.horizon).min(spec.horizon);

@@ -18,10 +18,6 @@ pub enum RolloutError {
     Env(#[from] EnvError),
     #[error("policy: {0}")]
     Policy(#[from] PolicyError),
-    #[error(
-        "policy expects observations of {policy} and actions of {policy_act}, `{env}` has {obs} and {act}"
-    )]
-    PolicyShape { env: String, policy: usize, policy_act: usize, obs: usize, act: usize },
     #[error("rollout config: {0}")]
     Config(String),
 }
@@ -186,17 +182,7 @@ pub fn select_action(
 
 /// Checks that a policy fits an environment's observation and action sizes.
 pub fn check_policy_fits(spec: &EnvSpec, policy: &PolicyNet) -> Result<(), RolloutError> {
-    let p = policy.spec();
-    if p.obs_dim != spec.obs_dim || p.act_dim != spec.act_dim {
-        return Err(RolloutError::PolicyShape {
-            env: spec.name.clone(),
-            policy: p.obs_dim,
-            policy_act: p.act_dim,
-            obs: spec.obs_dim,
-            act: spec.act_dim,
-        });
-    }
-    Ok(())
+    Ok(policy.check_fits(spec.obs_dim, spec.act_dim)?)
 }
 
 struct EnvSlot {

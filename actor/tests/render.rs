@@ -2,7 +2,7 @@
 
 use cemd_actor::envs::make;
 use cemd_actor::render::{self, RenderConfig, RenderError};
-use cemd_proto::policy::{PolicyNet, PolicySpec};
+use cemd_proto::policy::{PolicyError, PolicyNet, PolicySpec};
 
 fn scratch(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("cemd-render-test-{}", std::process::id()));
@@ -62,5 +62,8 @@ fn a_policy_of_the_wrong_shape_is_refused() {
         PolicyNet::from_layers(spec, vec![(vec![0.0; 6], vec![0.0; 2]), (vec![0.0; 2], vec![0.0])]).unwrap();
     let mut env = make("inverted-pendulum").unwrap();
     let result = render::record(env.as_mut(), Some(&policy), &RenderConfig::default());
-    assert!(matches!(result, Err(RenderError::PolicyShape { env_obs: 5, policy_obs: 3, .. })));
+    assert!(matches!(
+        result,
+        Err(RenderError::Policy(PolicyError::DoesNotFit { obs: 5, policy_obs: 3, .. }))
+    ));
 }

@@ -45,6 +45,8 @@ pub enum PolicyError {
     BadSpec(String),
     #[error("{what} has length {found}, the policy expects {expected}")]
     WrongLength { what: &'static str, found: usize, expected: usize },
+    #[error("the policy maps observations of {policy_obs} to actions of {policy_act}, the task has {obs} and {act}")]
+    DoesNotFit { policy_obs: usize, policy_act: usize, obs: usize, act: usize },
 }
 
 /// The shape of a policy network.
@@ -168,6 +170,15 @@ impl PolicyNet {
             checked.push(DenseLayer { in_dim, out_dim, weight, bias });
         }
         Ok(Self { spec, layers: checked })
+    }
+
+    /// Refuses a policy whose sizes are not the task's (`obs_dim` observations to `act_dim` actions).
+    pub fn check_fits(&self, obs_dim: usize, act_dim: usize) -> Result<(), PolicyError> {
+        let (policy_obs, policy_act) = (self.spec.obs_dim, self.spec.act_dim);
+        if (policy_obs, policy_act) != (obs_dim, act_dim) {
+            return Err(PolicyError::DoesNotFit { policy_obs, policy_act, obs: obs_dim, act: act_dim });
+        }
+        Ok(())
     }
 
     pub fn spec(&self) -> &PolicySpec {

@@ -17,6 +17,9 @@ pub struct EnvSpec {
     pub control_dt: f32,
     /// Steps after which an episode is truncated (not terminated).
     pub horizon: usize,
+    /// The return at which the task counts as mastered (gymnasium's `reward_threshold`), where
+    /// there is one: an expert's training may stop there.
+    pub reward_threshold: Option<f64>,
 }
 
 /// The outcome of one control step.

@@ -27,7 +27,7 @@ pub struct Cli {
 pub enum Command {
     /// Run reward server, learner and N actors on this machine around an embedded Zenoh router.
     Up(UpArgs),
-    /// Train a TD3 expert on the environment's reward, then record demonstrations with it.
+    /// Train a TD3 expert on the environment's reward, then record demonstrations with its best-evaluated policy.
     Expert(ExpertArgs),
     /// Demonstrations: record them from a policy.
     Demos {
@@ -204,9 +204,10 @@ pub fn main() -> anyhow::Result<()> {
             }
             let summary = up(&config, &stop, true)?;
             let out = args.out.clone().unwrap_or_else(|| config.run_dir.join("demos.npz"));
-            let report =
-                crate::demos::record(&config.env, &summary.policy_path, args.episodes, config.seed, &out)?;
-            println!("expert policy: {}", summary.policy_path.display());
+            // The best-evaluated policy: TD3 can lose a mastered task again as it trains on.
+            let policy = summary.selected_policy();
+            let report = crate::demos::record(&config.env, policy, args.episodes, config.seed, &out)?;
+            println!("expert policy: {}", policy.display());
             println!(
                 "demonstrations: {} ({} episodes, mean return {:.2})",
                 out.display(),

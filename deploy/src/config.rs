@@ -46,6 +46,8 @@ pub struct UpConfig {
     /// Evaluate every this many env steps, over `eval_episodes` deterministic episodes.
     pub eval_every: u64,
     pub eval_episodes: usize,
+    /// End an expert's run once an evaluation's mean return reaches this (reward source `env` only).
+    pub stop_at_return: Option<f64>,
     /// Checkpoint every this many updates (0: at the end only).
     pub checkpoint_every: u64,
     pub learner: LearnerConfig,
@@ -73,6 +75,7 @@ impl Default for UpConfig {
             broadcast_every: 100,
             eval_every: 5000,
             eval_episodes: 10,
+            stop_at_return: None,
             checkpoint_every: 0,
             learner: LearnerConfig::default(),
             rate: RateLimiterConfig::default(),
@@ -106,6 +109,7 @@ impl UpConfig {
                 broadcast_every: self.broadcast_every,
                 eval_every: self.eval_every,
                 eval_episodes: self.eval_episodes,
+                stop_at_return: self.stop_at_return,
                 checkpoint_every: self.checkpoint_every,
                 run_dir: self.run_dir.clone(),
                 resume: false,

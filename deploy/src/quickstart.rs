@@ -13,7 +13,7 @@ use cemd_learner::evaluation::{evaluate, ExpertScoring};
 use cemd_learner::plots::{compare_returns, read_csv_series, Curve};
 use cemd_learner::{LearnerConfig, RewardSource, Variant};
 use cemd_proto::demos::Demonstrations;
-use cemd_reward_server::{ExpertSet, RewardConfig};
+use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig};
 use serde::Serialize;
 
 use crate::config::UpConfig;
@@ -26,8 +26,9 @@ pub struct QuickstartArgs {
     /// whole quickstart fits in minutes on two cores) or `pendulum-swingup` (needs far more steps).
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
-    /// Env steps of expert training.
-    #[arg(long, default_value_t = 10_000)]
+    /// Env steps of expert training, at most: it ends at the first evaluation that reaches the
+    /// task's reward threshold (inverted-pendulum: 1000, every step balanced).
+    #[arg(long, default_value_t = 30_000)]
     pub expert_steps: u64,
     /// Env steps of CEMD-4 training.
     #[arg(long, default_value_t = 30_000)]
@@ -40,6 +41,21 @@ pub struct QuickstartArgs {
     pub actors: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Match states only (PWIL's observation-only atoms), not state-action pairs. On here: a TD3
+    /// expert that masters the balance early often chatters (its action switching between the
+    /// bounds from step to step), and matching state-action atoms then asks the imitator to
+    /// reproduce the chatter rather than where the expert holds the cart and pole; with the same
+    /// demonstrations the state-action imitator stalled at a return of 220-340 and the state-only
+    /// one reached 1000 (BENCHMARKS.md, quickstart).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub state_only: bool,
+    /// Standardise EMD atoms by the demonstrations' spread (PWIL's default). Off here: the cart-pole's
+    /// observations are all of order 1 in natural units, and a mastered balance keeps cos(th)
+    /// within 1e-3 of 1, so dividing by that spread puts every state the agent visits early far
+    /// from every expert atom and the EMD reward is zero almost everywhere. Turn it on for the
+    /// locomotion tasks.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub standardize: bool,
     /// Episodes of the final evaluation.
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
@@ -83,12 +99,17 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let started = std::time::Instant::now();
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
 
-    eprintln!("[1/4] training a TD3 expert on {} ({} env steps)", args.env, args.expert_steps);
-    // TD3 masters the task within a few thousand updates and then oscillates, so the expert is
-    // evaluated often and its best-evaluated policy records the demonstrations.
+    eprintln!("[1/4] training a TD3 expert on {} (at most {} env steps)", args.env, args.expert_steps);
+    // TD3 on the balance task finds a policy that balances but lets the cart drift into the end of
+    // the rail, and it masters the task, then loses it again, at seed-dependent times (the same
+    // happens to a reference PyTorch TD3: bench/cartpole_td3_check.py). So the expert is
+    // evaluated often, stops once it has mastered the task, and its best-evaluated policy
+    // records the demonstrations.
+    let reward_threshold = cemd_actor::envs::make(&args.env)?.spec().reward_threshold;
     let expert_cfg = UpConfig {
         actors: 1,
         eval_every: 1000,
+        stop_at_return: reward_threshold,
         total_env_steps: args.expert_steps,
         learner: LearnerConfig { reward_source: RewardSource::Env, ..Default::default() },
         ..phase_config(args, "expert")
@@ -98,7 +119,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     eprintln!("[2/4] recording {} expert demonstrations", args.demos);
     let demos_path = args.run_dir.join("demos.npz");
     // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
-    let expert_policy = expert_run.best_policy_path.clone().unwrap_or(expert_run.policy_path.clone());
+    let expert_policy = expert_run.selected_policy().to_path_buf();
     let recorded = record(&args.env, &expert_policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
     tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
 
@@ -110,6 +131,11 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         actors: args.actors,
         total_env_steps: args.imitation_steps,
         demos: Some(demos_path.clone()),
+        expert: ExpertConfig {
+            standardize: args.standardize,
+            state_only: args.state_only,
+            ..Default::default()
+        },
         learner: LearnerConfig {
             variant: Variant::Cemd4,
             reward_source: RewardSource::Emd,
@@ -131,9 +157,9 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let expert =
         evaluate(env.as_mut(), &load_policy(&expert_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
     // The agent is selected by true EMD to the demonstrations alone (it never sees the env reward).
-    let agent_policy = agent_run.best_policy_path.clone().unwrap_or(agent_run.policy_path.clone());
+    let agent_policy = agent_run.selected_policy();
     let agent =
-        evaluate(env.as_mut(), &load_policy(&agent_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
+        evaluate(env.as_mut(), &load_policy(agent_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
     let summary = QuickstartSummary {
         env: args.env.clone(),
         expert_return: expert.mean_return,

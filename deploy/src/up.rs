@@ -65,6 +65,7 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     anyhow::ensure!(config.learner_threads >= 1, "learner_threads must be at least 1");
     let env = cemd_actor::envs::make(&config.env)?;
     let horizon = env.spec().horizon;
+    config.learner_config(horizon).check()?;
     if config.uses_reward_server() {
         let Some(demos) = &config.demos else {
             bail!("the emd reward source needs demonstrations: set `demos` (or --demos)");

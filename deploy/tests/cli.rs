@@ -41,6 +41,22 @@ fn bad_inputs_are_refused_before_anything_starts() {
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.npz"));
     assert!(!dir.path().join("r").exists(), "a refused run must not create its run directory");
 
+    let imitator_stopped_by_return = dir.path().join("stop.toml");
+    std::fs::write(
+        &imitator_stopped_by_return,
+        "stop_at_return = 900.0\n[learner]\nreward_source = \"emd\"\n",
+    )
+    .unwrap();
+    let out = cemd(&[
+        "up",
+        "--config",
+        imitator_stopped_by_return.to_str().unwrap(),
+        "--run-dir",
+        dir.path().join("r").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("stop_at_return"));
+    assert!(!dir.path().join("r").exists());
+
     let policy = dir.path().join("policy.safetensors");
     std::fs::write(&policy, b"not safetensors").unwrap();
     let out = cemd(&["demos", "record", "--policy", policy.to_str().unwrap(), "--out", "/dev/null"]);

@@ -69,8 +69,14 @@ pub struct RunDir {
 
 impl RunDir {
     /// Creates (or reopens, appending) a run directory and writes the resolved config into it.
-    pub fn create(root: &Path, resolved_config_toml: &str) -> std::io::Result<Self> {
+    /// Opens `root` for a run. A fresh run (`resume` false) replaces what an earlier run left
+    /// there (metrics, event files, best policy, summary) so its curves are not mixed into the
+    /// new one's; a resumed run appends to them.
+    pub fn create(root: &Path, resolved_config_toml: &str, resume: bool) -> std::io::Result<Self> {
         fs::create_dir_all(root)?;
+        if !resume {
+            Self::clear_earlier_run(root)?;
+        }
         fs::write(root.join("config.toml"), resolved_config_toml)?;
         let csv_path = root.join("metrics.csv");
         let fresh = !csv_path.exists();
@@ -80,6 +86,20 @@ impl RunDir {
         }
         let events = EventWriter::create(root)?;
         Ok(RunDir { root: root.to_path_buf(), csv, events, rows: Vec::new() })
+    }
+
+    fn clear_earlier_run(root: &Path) -> std::io::Result<()> {
+        for entry in fs::read_dir(root)? {
+            let path = entry?.path();
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let earlier = matches!(name.as_str(), "metrics.csv" | "best_policy.safetensors" | "summary.json")
+                || name.starts_with("events.out.tfevents.");
+            if earlier && path.is_file() {
+                tracing::warn!(file = %path.display(), "replacing a file of an earlier run");
+                fs::remove_file(&path)?;
+            }
+        }
+        Ok(())
     }
 
     pub fn root(&self) -> &Path {
@@ -133,7 +153,7 @@ mod tests {
     #[test]
     fn rows_reach_csv_tensorboard_and_plots() {
         let dir = tempfile::tempdir().unwrap();
-        let mut run = RunDir::create(dir.path(), "seed = 1\n").unwrap();
+        let mut run = RunDir::create(dir.path(), "seed = 1\n", false).unwrap();
         for i in 0..5 {
             let mut row = Row::default();
             row.set("env_steps", (i * 1000) as f64).set("updates", (i * 900) as f64);
@@ -151,5 +171,33 @@ mod tests {
         assert!(dir.path().join("learning_curves.png").metadata().unwrap().len() > 1000);
         assert!(fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap().contains("<svg"));
         assert_eq!(fs::read_to_string(dir.path().join("config.toml")).unwrap(), "seed = 1\n");
+    }
+
+    #[test]
+    fn a_fresh_run_replaces_an_earlier_runs_rows_and_a_resumed_one_appends() {
+        let dir = tempfile::tempdir().unwrap();
+        let log_rows = |resume: bool, n: usize| {
+            let mut run = RunDir::create(dir.path(), "seed = 1\n", resume).unwrap();
+            for i in 0..n {
+                let mut row = Row::default();
+                row.set("env_steps", i as f64);
+                run.log(row).unwrap();
+            }
+        };
+        let data_lines = || fs::read_to_string(dir.path().join("metrics.csv")).unwrap().lines().count() - 1;
+        let event_files = || {
+            fs::read_dir(dir.path())
+                .unwrap()
+                .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("events.out"))
+                .count()
+        };
+        log_rows(false, 3);
+        fs::write(dir.path().join("best_policy.safetensors"), b"earlier").unwrap();
+        log_rows(true, 2);
+        assert_eq!(data_lines(), 5);
+        log_rows(false, 1);
+        assert_eq!(data_lines(), 1);
+        assert_eq!(event_files(), 1);
+        assert!(!dir.path().join("best_policy.safetensors").exists());
     }
 }

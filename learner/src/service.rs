@@ -4,7 +4,8 @@
 //! 2. tell the actors how far they may run ahead ([`Pace`]: the rate limiter's credit);
 //! 3. make one TD3/CEMD update if the rate limiter allows it, broadcasting weights every K updates;
 //! 4. evaluate every E env steps, log a row to the run directory, checkpoint;
-//! 5. stop once `total_env_steps` have been learned from.
+//! 5. stop once `total_env_steps` have been learned from (or, for an expert, once an evaluation
+//!    reaches `stop_at_return`).
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -50,6 +51,10 @@ pub struct ServiceConfig {
     pub eval_every: u64,
     /// Deterministic episodes per evaluation.
     pub eval_episodes: usize,
+    /// End an expert's run (reward source `env`) as soon as an evaluation's mean return reaches
+    /// this, e.g. a task's maximum: TD3 may lose a mastered task again as it trains on. Refused for
+    /// the `emd` source, which must not be steered by the environment's return.
+    pub stop_at_return: Option<f64>,
     /// Checkpoint every this many updates (0: only at the end).
     pub checkpoint_every: u64,
     /// Where metrics, plots, policy and checkpoints go.
@@ -71,6 +76,7 @@ impl Default for ServiceConfig {
             broadcast_every: 100,
             eval_every: 5000,
             eval_episodes: 10,
+            stop_at_return: None,
             checkpoint_every: 0,
             run_dir: PathBuf::from("runs/default"),
             resume: false,
@@ -84,6 +90,21 @@ impl Default for ServiceConfig {
 pub struct RunConfig {
     pub learner: LearnerConfig,
     pub service: ServiceConfig,
+}
+
+impl RunConfig {
+    /// Refuses settings that cannot run, before anything starts (the launcher calls it too).
+    pub fn check(&self) -> anyhow::Result<()> {
+        let service = &self.service;
+        anyhow::ensure!(service.broadcast_every > 0, "broadcast_every must be at least 1");
+        anyhow::ensure!(service.eval_every > 0, "eval_every must be at least 1");
+        if service.stop_at_return.is_some() && self.learner.reward_source != RewardSource::Env {
+            bail!(
+                "stop_at_return is for experts (reward source `env`): an imitator must not be stopped by the env's return"
+            );
+        }
+        Ok(())
+    }
 }
 
 /// What a finished run reports (also `<run_dir>/summary.json`).
@@ -101,6 +122,13 @@ pub struct RunSummary {
     pub best_policy_path: Option<PathBuf>,
     pub best_eval: Option<EvalReport>,
     pub best_at_env_steps: Option<u64>,
+}
+
+impl RunSummary {
+    /// The run's chosen policy: the best evaluated one, or the last if none was evaluated.
+    pub fn selected_policy(&self) -> &std::path::Path {
+        self.best_policy_path.as_deref().unwrap_or(&self.policy_path)
+    }
 }
 
 /// Model selection without peeking at what the run must not know: an expert (env reward) is
@@ -207,8 +235,7 @@ pub fn run(
     let RunConfig { learner: learner_cfg, service } = config.clone();
     let keys = Keys::new(&service.run)?;
     let limiter = RateLimiter::new(service.rate).map_err(anyhow::Error::msg)?;
-    anyhow::ensure!(service.broadcast_every > 0, "broadcast_every must be at least 1");
-    anyhow::ensure!(service.eval_every > 0, "eval_every must be at least 1");
+    config.check()?;
 
     // Everything that can be refused is checked before any work starts.
     let mut eval_env = cemd_actor::envs::make(&service.env)?;
@@ -237,6 +264,7 @@ pub fn run(
     let mut run_dir = RunDir::create(
         &service.run_dir,
         &toml::to_string(&RunConfig { learner: learner_cfg.clone(), service: service.clone() })?,
+        service.resume,
     )?;
     let mut learner = if service.resume {
         Learner::load_checkpoint(&run_dir.checkpoint_dir()).context("resuming from the checkpoint")?
@@ -365,7 +393,7 @@ pub fn run(
 
         // 4. Evaluate and log.
         let caught_up = !limiter.can_update(intake.env_steps, learner.num_updates());
-        let finished = intake.env_steps >= service.total_env_steps && caught_up;
+        let mut finished = intake.env_steps >= service.total_env_steps && caught_up;
         // Due once the updates owed to `next_eval` env steps are made, so every evaluation point
         // sits at the same (env steps, updates) however fast the actors run.
         let due =
@@ -447,6 +475,14 @@ pub fn run(
                     &learner.policy()?.to_safetensors(version.max(1)),
                 )?;
                 best = Some((score, report.clone(), intake.env_steps));
+            }
+            if service.stop_at_return.is_some_and(|target| report.mean_return >= target) {
+                tracing::info!(
+                    env_steps = intake.env_steps,
+                    mean_return = report.mean_return,
+                    "stop_at_return reached"
+                );
+                finished = true;
             }
             last_eval = Some(report);
             window_start = (Instant::now(), intake.env_steps, learner.num_updates());

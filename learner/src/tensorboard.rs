@@ -9,7 +9,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-/// Appends scalar events to `events.out.tfevents.<secs>.cemd` in a run directory.
+/// Appends scalar events to `events.out.tfevents.<secs>.cemd.<pid>.<nanos>` in a run directory.
 pub struct EventWriter {
     path: PathBuf,
     out: BufWriter<File>,
@@ -17,8 +17,14 @@ pub struct EventWriter {
 
 impl EventWriter {
     pub fn create(dir: &Path) -> std::io::Result<Self> {
-        let secs = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        let path = dir.join(format!("events.out.tfevents.{secs}.cemd"));
+        let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap_or_default();
+        // TensorBoard's `<time>.<host>.<pid>.<uid>` shape, so a resumed run never overwrites a file.
+        let path = dir.join(format!(
+            "events.out.tfevents.{}.cemd.{}.{}",
+            now.as_secs(),
+            std::process::id(),
+            now.subsec_nanos()
+        ));
         let mut writer = EventWriter { out: BufWriter::new(File::create(&path)?), path };
         let mut event = Vec::new();
         put_double(&mut event, 1, wall_time());

@@ -130,6 +130,9 @@ impl CartPole {
     }
 
     fn new(name: &str, task: Task, horizon: usize) -> Self {
+        // Balancing: every step of the horizon held (gymnasium asks 950 of InvertedPendulum; an
+        // expert that records demonstrations should hold all 1000). The swing-up has no known maximum.
+        let reward_threshold = matches!(task, Task::Balance).then_some(horizon as f64);
         let spec = EnvSpec {
             name: name.to_string(),
             obs_dim: 5,
@@ -138,6 +141,7 @@ impl CartPole {
             action_high: vec![1.0],
             control_dt: CONTROL_DT,
             horizon,
+            reward_threshold,
         };
         Self { spec, task, geometry: CartPoleGeometry::default(), scene: None, steps: 0, done: true }
     }

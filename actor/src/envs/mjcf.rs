@@ -223,6 +223,7 @@ impl MjcfEnv {
             action_high: high,
             control_dt: CONTROL_DT,
             horizon: settings.horizon,
+            reward_threshold: None,
         };
         let env =
             Self { spec, settings, robot, root_body, observed, motors, scene: None, steps: 0, done: true };

@@ -111,6 +111,7 @@ impl WalkerEnv {
             action_high: vec![1.0; act_dim],
             control_dt: CONTROL_DT,
             horizon: config.horizon,
+            reward_threshold: None,
         };
         // Robot descriptions are code: a misspelt contact part is a bug caught by the tests.
         let contact_parts = robot

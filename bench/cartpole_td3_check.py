@@ -1,14 +1,17 @@
-"""Is `pendulum-swingup` learnable by TD3 in ~20k env steps? A quick check on a Python port.
+"""How fast and how steadily does reference TD3 learn the cart-pole tasks? A Python port.
 
 The port integrates the same cart-pole (cart 10.47 kg, pole 5.0 kg capsule of 0.6 m, force 100*a,
-rail +-1 m, 4 substeps of 0.0165/4 s, horizon 250, the reward of `SwingUpReward::default()`) with
-the textbook equations of motion instead of rapier, so it checks the task's design (reward,
-horizon, actuation), not the rapier build. TD3 as sfujim/TD3 (256-256, Adam 3e-4, batch 256,
-policy noise 0.2/0.5, delay 2, exploration 0.1) with 1k random start steps. Prints the
-deterministic evaluation return (5 episodes, max 250) every `--eval-every` steps.
+rail +-1 m, 4 substeps of 0.0165/4 s) with the textbook equations of motion instead of rapier, so
+it checks the tasks' design (reward, horizon, actuation) and what TD3 itself does on them, not
+the rapier build. Tasks: `swingup` (horizon 250, the reward of `SwingUpReward::default()`) and
+`balance` (`inverted-pendulum`: start within +-0.1 rad of upright, reward 1 per step, ends at
+|th| > 0.2, horizon 1000). TD3 as sfujim/TD3 (256-256, Adam 3e-4, batch 256, policy noise
+0.2/0.5, delay 2, exploration 0.1) with 1k random start steps. Prints the deterministic
+evaluation return (5 episodes) every `--eval-every` steps.
 
     pip install torch
-    python3 bench/swingup_td3_check.py --steps 20000
+    python3 bench/cartpole_td3_check.py --task swingup --steps 20000
+    python3 bench/cartpole_td3_check.py --task balance --steps 15000 --eval-every 1000
 """
 
 import argparse
@@ -23,17 +26,23 @@ import torch.nn.functional as F
 
 M_CART, M_POLE, L_COM = 10.47, 5.0, 0.3
 I_POLE = M_POLE * (0.6**2 + 3 * 0.049**2) / 12.0  # about its centre, close enough for a capsule
-G, FORCE, RAIL, DT, SUBSTEPS, HORIZON = 9.8, 100.0, 1.0, 0.0165 / 4, 4, 250
+G, FORCE, RAIL, DT, SUBSTEPS = 9.8, 100.0, 1.0, 0.0165 / 4, 4
 
 
-class SwingUp:
-    def __init__(self, seed):
+class CartPole:
+    def __init__(self, task, seed):
+        self.task = task
+        self.horizon = 250 if task == "swingup" else 1000
         self.rng = np.random.default_rng(seed)
 
     def reset(self):
-        n = 0.05
-        self.x, self.v, self.th, self.w = self.rng.uniform(-n, n, 4)
-        self.th += math.pi
+        if self.task == "swingup":
+            n = 0.05
+            self.x, self.v, self.th, self.w = self.rng.uniform(-n, n, 4)
+            self.th += math.pi
+        else:
+            self.x, self.v, self.w = 0.0, 0.0, 0.0
+            self.th = self.rng.uniform(-0.1, 0.1)
         self.t = 0
         return self.obs()
 
@@ -56,11 +65,14 @@ class SwingUp:
             if abs(self.x) > RAIL:  # an inelastic stop at the rail's end
                 self.x, self.v = math.copysign(RAIL, self.x), 0.0
         self.t += 1
+        if self.task == "balance":
+            terminated = abs(self.th) > 0.2
+            return self.obs(), 1.0, terminated, not terminated and self.t >= self.horizon
         upright = 0.5 * (1 + math.cos(self.th))
         centered = 1 - 0.25 * min(self.x**2, 1.0)
         small_control = 1 - 0.1 * a * a
         small_velocity = 0.5 * (1 + math.exp(-0.02 * self.w**2))
-        return self.obs(), upright * centered * small_control * small_velocity, self.t >= HORIZON
+        return self.obs(), upright * centered * small_control * small_velocity, False, self.t >= self.horizon
 
 
 def mlp(i, o):
@@ -69,22 +81,24 @@ def mlp(i, o):
 
 def main():
     p = argparse.ArgumentParser()
+    p.add_argument("--task", choices=["swingup", "balance"], default="swingup")
     p.add_argument("--steps", type=int, default=20000)
     p.add_argument("--start", type=int, default=1000)
     p.add_argument("--eval-every", type=int, default=2500)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    env, eval_env = SwingUp(args.seed), SwingUp(args.seed + 100)
+    env, eval_env = CartPole(args.task, args.seed), CartPole(args.task, args.seed + 100)
     actor, q1, q2 = mlp(5, 1), mlp(6, 1), mlp(6, 1)
     actor_t, q1_t, q2_t = copy.deepcopy(actor), copy.deepcopy(q1), copy.deepcopy(q2)
     opt_a = torch.optim.Adam(actor.parameters(), lr=3e-4)
     opt_q = torch.optim.Adam(list(q1.parameters()) + list(q2.parameters()), lr=3e-4)
     pi = lambda net, s: torch.tanh(net(s))
-    S, A, R, S2 = (np.zeros((args.steps, d), np.float32) for d in (5, 1, 1, 5))
+    S, A, R, S2, D = (np.zeros((args.steps, d), np.float32) for d in (5, 1, 1, 5, 1))
 
     def evaluate():
         total = 0.0
@@ -93,8 +107,9 @@ def main():
             while not done:
                 with torch.no_grad():
                     a = pi(actor, torch.as_tensor(s)[None])[0].numpy()
-                s, r, done = eval_env.step(a)
+                s, r, terminated, truncated = eval_env.step(a)
                 total += r
+                done = terminated or truncated
         return total / 5
 
     s, start = env.reset(), time.time()
@@ -105,17 +120,18 @@ def main():
             with torch.no_grad():
                 a = pi(actor, torch.as_tensor(s)[None])[0].numpy()
             a = np.clip(a + rng.normal(0, 0.1, 1), -1, 1).astype(np.float32)
-        s2, r, truncated = env.step(a)
-        S[t], A[t], R[t], S2[t] = s, a, r, s2  # time-limit truncation is not terminal: no done flag
-        s = env.reset() if truncated else s2
+        s2, r, terminated, truncated = env.step(a)
+        # Only termination stops bootstrapping; the time limit's truncation does not.
+        S[t], A[t], R[t], S2[t], D[t] = s, a, r, s2, float(terminated)
+        s = env.reset() if terminated or truncated else s2
         if t >= args.start:
             idx = rng.integers(0, t + 1, 256)
-            sb, ab, rb, s2b = (torch.as_tensor(x[idx]) for x in (S, A, R, S2))
+            sb, ab, rb, s2b, db = (torch.as_tensor(x[idx]) for x in (S, A, R, S2, D))
             with torch.no_grad():
                 noise = (torch.randn_like(ab) * 0.2).clamp(-0.5, 0.5)
                 a2 = (pi(actor_t, s2b) + noise).clamp(-1, 1)
                 sa2 = torch.cat([s2b, a2], 1)
-                y = rb + 0.99 * torch.min(q1_t(sa2), q2_t(sa2))
+                y = rb + args.gamma * (1 - db) * torch.min(q1_t(sa2), q2_t(sa2))
             sa = torch.cat([sb, ab], 1)
             loss_q = F.mse_loss(q1(sa), y) + F.mse_loss(q2(sa), y)
             opt_q.zero_grad()
@@ -131,7 +147,7 @@ def main():
                         for p_, pt in zip(net.parameters(), tgt.parameters()):
                             pt.mul_(0.995).add_(0.005 * p_)
         if (t + 1) % args.eval_every == 0:
-            print(f"steps {t + 1} eval return {evaluate():.1f} / 250 ({time.time() - start:.0f} s)", flush=True)
+            print(f"steps {t + 1} eval return {evaluate():.1f} / {eval_env.horizon} ({time.time() - start:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

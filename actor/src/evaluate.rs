@@ -25,11 +25,13 @@ impl EpisodeRecord {
     }
 }
 
-/// Runs one episode with the deterministic policy (no exploration noise), or uniform random actions
-/// without a policy (seeded by `seed` too).
+/// Runs one episode with the policy plus Gaussian action noise of std `noise` times the action
+/// bound (0: the deterministic policy), or uniform random actions without a policy (seeded by
+/// `seed` too).
 pub fn run_episode(
     env: &mut dyn Env,
     policy: Option<&PolicyNet>,
+    noise: f32,
     seed: u64,
 ) -> Result<EpisodeRecord, RolloutError> {
     let spec = env.spec().clone();
@@ -48,7 +50,7 @@ pub fn run_episode(
         progress: 0.0,
     };
     loop {
-        select_action(&spec, policy, 0.0, &obs, &mut rng, &mut action)?;
+        select_action(&spec, policy, noise, &obs, &mut rng, &mut action)?;
         let step = env.step(&action)?;
         record.observations.extend_from_slice(&obs);
         record.actions.extend_from_slice(&action);
@@ -83,7 +85,7 @@ pub fn record_demonstrations(
     let spec = env.spec().clone();
     let mut records = Vec::with_capacity(episodes);
     for i in 0..episodes {
-        records.push(run_episode(env, Some(policy), derive_seed(seed, i as u64, 0))?);
+        records.push(run_episode(env, Some(policy), 0.0, derive_seed(seed, i as u64, 0))?);
     }
     let mut ends = Vec::with_capacity(episodes);
     let (mut obs, mut act, mut rew) = (Vec::new(), Vec::new(), Vec::new());

@@ -46,6 +46,8 @@ pub struct UpConfig {
     /// Evaluate every this many env steps, over `eval_episodes` deterministic episodes.
     pub eval_every: u64,
     pub eval_episodes: usize,
+    /// Gaussian action noise of evaluation episodes (times the action bound; 0: deterministic).
+    pub eval_noise: f32,
     /// End an expert's run once an evaluation's mean return reaches this (reward source `env` only).
     pub stop_at_return: Option<f64>,
     /// Checkpoint every this many updates (0: at the end only).
@@ -75,6 +77,7 @@ impl Default for UpConfig {
             broadcast_every: 100,
             eval_every: 5000,
             eval_episodes: 10,
+            eval_noise: 0.0,
             stop_at_return: None,
             checkpoint_every: 0,
             learner: LearnerConfig::default(),
@@ -109,6 +112,7 @@ impl UpConfig {
                 broadcast_every: self.broadcast_every,
                 eval_every: self.eval_every,
                 eval_episodes: self.eval_episodes,
+                eval_noise: self.eval_noise,
                 stop_at_return: self.stop_at_return,
                 checkpoint_every: self.checkpoint_every,
                 run_dir: self.run_dir.clone(),

@@ -19,6 +19,8 @@ use serde::Serialize;
 use crate::config::UpConfig;
 use crate::demos::{load_policy, record};
 use crate::up::up;
+use cemd_actor::rollout::derive_seed;
+use cemd_learner::service::RunSummary;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct QuickstartArgs {
@@ -26,12 +28,19 @@ pub struct QuickstartArgs {
     /// whole quickstart fits in minutes on two cores) or `pendulum-swingup` (needs far more steps).
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
-    /// Env steps of expert training, at most: it ends at the first evaluation that reaches the
+    /// Env steps of one expert attempt, at most: it ends at the first evaluation that reaches the
     /// task's reward threshold (inverted-pendulum: 1000, every step balanced).
-    #[arg(long, default_value_t = 30_000)]
+    #[arg(long, default_value_t = 12_000)]
     pub expert_steps: u64,
-    /// Env steps of CEMD-4 training.
-    #[arg(long, default_value_t = 30_000)]
+    /// Expert attempts, each from a fresh seed, until one reaches the task's reward threshold;
+    /// the best-evaluated policy of all attempts is the expert. TD3 on the balance task either
+    /// masters it within a few thousand env steps or settles into a policy that lets the cart
+    /// drift into the end of the rail, depending on the seed (BENCHMARKS.md), so a fresh start
+    /// beats training on. Tasks without a threshold make one attempt.
+    #[arg(long, default_value_t = 3)]
+    pub expert_attempts: u64,
+    /// Env steps of CEMD-4 training (it has matched a mastered expert by 18-23k in our runs).
+    #[arg(long, default_value_t = 40_000)]
     pub imitation_steps: u64,
     /// Demonstration episodes.
     #[arg(long, default_value_t = 5)]
@@ -75,6 +84,8 @@ pub struct QuickstartSummary {
     pub normalized_return: f64,
     pub emd_exact: f64,
     pub expert_emd_exact: f64,
+    /// Expert attempts made; `expert_run` is the one whose policy is the expert.
+    pub expert_attempts: u64,
     pub demos_path: PathBuf,
     pub expert_run: PathBuf,
     pub agent_run: PathBuf,
@@ -99,22 +110,8 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let started = std::time::Instant::now();
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
 
-    eprintln!("[1/4] training a TD3 expert on {} (at most {} env steps)", args.env, args.expert_steps);
-    // TD3 on the balance task finds a policy that balances but lets the cart drift into the end of
-    // the rail, and it masters the task, then loses it again, at seed-dependent times (the same
-    // happens to a reference PyTorch TD3: bench/cartpole_td3_check.py). So the expert is
-    // evaluated often, stops once it has mastered the task, and its best-evaluated policy
-    // records the demonstrations.
-    let reward_threshold = cemd_actor::envs::make(&args.env)?.spec().reward_threshold;
-    let expert_cfg = UpConfig {
-        actors: 1,
-        eval_every: 1000,
-        stop_at_return: reward_threshold,
-        total_env_steps: args.expert_steps,
-        learner: LearnerConfig { reward_source: RewardSource::Env, ..Default::default() },
-        ..phase_config(args, "expert")
-    };
-    let expert_run = up(&expert_cfg, stop, true)?;
+    let trained = train_expert(args, stop)?;
+    let (expert_cfg, expert_run) = (&trained.config, &trained.run);
 
     eprintln!("[2/4] recording {} expert demonstrations", args.demos);
     let demos_path = args.run_dir.join("demos.npz");
@@ -154,12 +151,24 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         reward: RewardConfig { horizon, ..agent_cfg.reward.clone() },
     };
     let eval_seed = args.seed ^ 0x5EED;
-    let expert =
-        evaluate(env.as_mut(), &load_policy(&expert_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
+    let expert = evaluate(
+        env.as_mut(),
+        &load_policy(&expert_policy)?,
+        args.eval_episodes,
+        eval_seed,
+        0.0,
+        Some(&scoring),
+    )?;
     // The agent is selected by true EMD to the demonstrations alone (it never sees the env reward).
     let agent_policy = agent_run.selected_policy();
-    let agent =
-        evaluate(env.as_mut(), &load_policy(agent_policy)?, args.eval_episodes, eval_seed, Some(&scoring))?;
+    let agent = evaluate(
+        env.as_mut(),
+        &load_policy(agent_policy)?,
+        args.eval_episodes,
+        eval_seed,
+        0.0,
+        Some(&scoring),
+    )?;
     let summary = QuickstartSummary {
         env: args.env.clone(),
         expert_return: expert.mean_return,
@@ -167,6 +176,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         normalized_return: agent.mean_return / expert.mean_return,
         emd_exact: agent.mean_emd.unwrap_or(f64::NAN),
         expert_emd_exact: expert.mean_emd.unwrap_or(f64::NAN),
+        expert_attempts: trained.attempts_made,
         demos_path,
         expert_run: expert_cfg.run_dir.clone(),
         agent_run: agent_cfg.run_dir.clone(),
@@ -175,7 +185,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     std::fs::write(args.run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
     let curves = vec![
         Curve {
-            label: "TD3 expert (env reward)".into(),
+            label: format!("TD3 expert (env reward, attempt {})", trained.attempt),
             points: read_csv_series(&expert_cfg.run_dir.join("metrics.csv"), "eval_return")
                 .map_err(anyhow::Error::msg)?,
         },
@@ -194,6 +204,58 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     )
     .map_err(anyhow::Error::msg)?;
     Ok(summary)
+}
+
+/// The expert attempt whose policy is the expert.
+struct ExpertAttempt {
+    config: UpConfig,
+    run: RunSummary,
+    /// Which attempt (from 1), and how many were made.
+    attempt: u64,
+    attempts_made: u64,
+}
+
+/// Trains TD3 experts on the env reward, attempt after attempt from fresh seeds, until one reaches
+/// the task's reward threshold, and returns the attempt with the best evaluation.
+fn train_expert(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<ExpertAttempt> {
+    // Each attempt is evaluated often, stops once it has mastered the task, and offers its
+    // best-evaluated policy: TD3 can lose a mastered task again as it trains on.
+    let reward_threshold = cemd_actor::envs::make(&args.env)?.spec().reward_threshold;
+    let attempts = if reward_threshold.is_some() { args.expert_attempts.max(1) } else { 1 };
+    let mut best: Option<(f64, ExpertAttempt)> = None;
+    for attempt in 1..=attempts {
+        eprintln!(
+            "[1/4] training a TD3 expert on {}: attempt {attempt} of at most {attempts} ({} env steps at most)",
+            args.env, args.expert_steps
+        );
+        let cfg = UpConfig {
+            actors: 1,
+            // Attempt 1 runs on the quickstart's seed, later ones on seeds derived from it.
+            seed: if attempt == 1 { args.seed } else { derive_seed(args.seed, attempt, 0xE1) },
+            eval_every: 1000,
+            // Mastery under the actors' exploration noise: a policy that balances only because
+            // its drift happens to stop short of the rail (seen: one holding x = 0.98 of 1.0)
+            // loses that under noise, and its demonstrations are hardly imitable.
+            eval_noise: UpConfig::default().exploration_noise,
+            stop_at_return: reward_threshold,
+            total_env_steps: args.expert_steps,
+            learner: LearnerConfig { reward_source: RewardSource::Env, ..Default::default() },
+            ..phase_config(args, &format!("expert-{attempt}"))
+        };
+        let run = up(&cfg, stop, true)?;
+        let score = run.best_eval.as_ref().map_or(f64::NEG_INFINITY, |e| e.mean_return);
+        let mastered = reward_threshold.is_some_and(|t| score >= t);
+        tracing::info!(attempt, best_return = score, mastered, "expert attempt finished");
+        if best.as_ref().is_none_or(|(b, _)| score > *b) {
+            best = Some((score, ExpertAttempt { config: cfg, run, attempt, attempts_made: 0 }));
+        }
+        if mastered || stop.load(std::sync::atomic::Ordering::Relaxed) || attempt == attempts {
+            let (_, mut chosen) = best.context("no expert attempt")?;
+            chosen.attempts_made = attempt;
+            return Ok(chosen);
+        }
+    }
+    anyhow::bail!("no expert attempt was made")
 }
 
 /// The table the quickstart prints.

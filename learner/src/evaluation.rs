@@ -30,12 +30,14 @@ pub struct ExpertScoring {
     pub reward: RewardConfig,
 }
 
-/// Runs `episodes` deterministic episodes, seeded from `seed` (the same episodes at every evaluation).
+/// Runs `episodes` episodes, seeded from `seed` (the same episodes at every evaluation), of the
+/// deterministic policy or, with `noise` > 0, of the policy plus that Gaussian action noise.
 pub fn evaluate(
     env: &mut dyn Env,
     policy: &PolicyNet,
     episodes: usize,
     seed: u64,
+    noise: f32,
     scoring: Option<&ExpertScoring>,
 ) -> anyhow::Result<EvalReport> {
     let mut returns = Vec::with_capacity(episodes);
@@ -46,7 +48,7 @@ pub fn evaluate(
         None => None,
     };
     for i in 0..episodes {
-        let record = run_episode(env, Some(policy), derive_seed(seed, i as u64, 7))?;
+        let record = run_episode(env, Some(policy), noise, derive_seed(seed, i as u64, 7))?;
         returns.push(record.env_return);
         steps += record.steps() as f64;
         progress += record.progress as f64;

@@ -49,8 +49,13 @@ pub struct ServiceConfig {
     pub broadcast_every: u64,
     /// Evaluate (and log a row) every this many env steps.
     pub eval_every: u64,
-    /// Deterministic episodes per evaluation.
+    /// Episodes per evaluation.
     pub eval_episodes: usize,
+    /// Gaussian action noise of the evaluation episodes, times the action bound; 0 (the default)
+    /// evaluates the deterministic policy. An expert evaluated under its exploration noise is
+    /// selected (and stopped by `stop_at_return`) only for a mastery that small errors do not
+    /// undo, which is what an imitator of its demonstrations needs.
+    pub eval_noise: f32,
     /// End an expert's run (reward source `env`) as soon as an evaluation's mean return reaches
     /// this, e.g. a task's maximum: TD3 may lose a mastered task again as it trains on. Refused for
     /// the `emd` source, which must not be steered by the environment's return.
@@ -76,6 +81,7 @@ impl Default for ServiceConfig {
             broadcast_every: 100,
             eval_every: 5000,
             eval_episodes: 10,
+            eval_noise: 0.0,
             stop_at_return: None,
             checkpoint_every: 0,
             run_dir: PathBuf::from("runs/default"),
@@ -98,6 +104,11 @@ impl RunConfig {
         let service = &self.service;
         anyhow::ensure!(service.broadcast_every > 0, "broadcast_every must be at least 1");
         anyhow::ensure!(service.eval_every > 0, "eval_every must be at least 1");
+        anyhow::ensure!(
+            service.eval_noise.is_finite() && service.eval_noise >= 0.0,
+            "eval_noise must be a finite number >= 0, got {}",
+            service.eval_noise
+        );
         if service.stop_at_return.is_some() && self.learner.reward_source != RewardSource::Env {
             bail!(
                 "stop_at_return is for experts (reward source `env`): an imitator must not be stopped by the env's return"
@@ -408,6 +419,7 @@ pub fn run(
                 &learner.policy()?,
                 service.eval_episodes,
                 learner_cfg.seed ^ 0xE7A1,
+                service.eval_noise,
                 scoring.as_ref(),
             )?;
             let m = learner.metrics()?;
@@ -594,5 +606,30 @@ impl RunArgs {
             c.service.resume = true;
         }
         Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn check_refuses_what_cannot_run_and_names_it() {
+        let expert = |service: ServiceConfig| RunConfig {
+            learner: LearnerConfig { reward_source: RewardSource::Env, ..Default::default() },
+            service,
+        };
+        assert!(expert(ServiceConfig { stop_at_return: Some(1000.0), ..Default::default() }).check().is_ok());
+        let imitator = RunConfig {
+            learner: LearnerConfig { reward_source: RewardSource::Emd, ..Default::default() },
+            service: ServiceConfig { stop_at_return: Some(1000.0), ..Default::default() },
+        };
+        assert!(imitator.check().unwrap_err().to_string().contains("stop_at_return"));
+        for noise in [-0.1, f32::NAN] {
+            let err = expert(ServiceConfig { eval_noise: noise, ..Default::default() }).check().unwrap_err();
+            assert!(err.to_string().contains("eval_noise"), "{err}");
+        }
+        let err = expert(ServiceConfig { eval_every: 0, ..Default::default() }).check().unwrap_err();
+        assert!(err.to_string().contains("eval_every"), "{err}");
     }
 }

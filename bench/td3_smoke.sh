@@ -12,11 +12,12 @@ BIN="${CARGO_TARGET_DIR:-target}/release/cemd"
 OUT="${SMOKE_DIR:-/tmp/cemd-td3-smoke}"
 PORT="${SMOKE_PORT:-17611}"
 echo "# $(date -u +%FT%TZ) $(nproc) cpus, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs); load: $(cut -d' ' -f1-3 /proc/loadavg)"
+mkdir -p "$OUT"
 for task in ${TASKS[*]}; do
   dir="$OUT/$task"
   rm -rf "$dir"
   # Evaluate every STEPS/8 env steps (5 episodes); the first comes 1.5k updates after 1k random steps.
-  cat > "$OUT-$task.toml" <<EOF
+  cat > "$OUT/$task.toml" <<EOF
 env = "$task"
 seed = 0
 actors = 1
@@ -28,7 +29,7 @@ reward_source = "env"
 variant = "cemd1"
 EOF
   start=$(date +%s)
-  CEMD_NO_PROGRESS=1 "$BIN" expert --config "$OUT-$task.toml" --run "smoke-$task" --run-dir "$dir" \
+  CEMD_NO_PROGRESS=1 "$BIN" expert --config "$OUT/$task.toml" --run "smoke-$task" --run-dir "$dir" \
     --port "$PORT" --episodes 1 --out "$dir/demo.npz" > "$dir.log" 2>&1
   python3 - "$dir/metrics.csv" "$task" "$(( $(date +%s) - start ))" <<'EOF'
 import csv, sys

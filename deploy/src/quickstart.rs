@@ -30,17 +30,18 @@ pub struct QuickstartArgs {
     pub env: String,
     /// Env steps of one expert attempt, at most: it ends at the first evaluation that reaches the
     /// task's reward threshold (inverted-pendulum: 1000, every step balanced).
-    #[arg(long, default_value_t = 12_000)]
+    #[arg(long, default_value_t = 8_000)]
     pub expert_steps: u64,
     /// Expert attempts, each from a fresh seed, until one reaches the task's reward threshold;
     /// the best-evaluated policy of all attempts is the expert. TD3 on the balance task either
-    /// masters it within a few thousand env steps or settles into a policy that lets the cart
-    /// drift into the end of the rail, depending on the seed (BENCHMARKS.md), so a fresh start
-    /// beats training on. Tasks without a threshold make one attempt.
-    #[arg(long, default_value_t = 3)]
+    /// masters it within a few thousand env steps (3.5-6.5k in most of our runs) or settles into
+    /// a policy that lets the cart drift into the end of the rail, depending on the seed
+    /// (BENCHMARKS.md), so a fresh start beats training on. Tasks without a threshold make one
+    /// attempt.
+    #[arg(long, default_value_t = 5)]
     pub expert_attempts: u64,
-    /// Env steps of CEMD-4 training (it has matched a mastered expert by 18-23k in our runs).
-    #[arg(long, default_value_t = 40_000)]
+    /// Env steps of CEMD-4 training (it matched a mastered expert after 18-40k in our runs).
+    #[arg(long, default_value_t = 50_000)]
     pub imitation_steps: u64,
     /// Demonstration episodes.
     #[arg(long, default_value_t = 5)]
@@ -159,7 +160,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         0.0,
         Some(&scoring),
     )?;
-    // The agent is selected by true EMD to the demonstrations alone (it never sees the env reward).
+    // The agent is its best policy by its own EMD reward on evaluation episodes (it never sees the env reward).
     let agent_policy = agent_run.selected_policy();
     let agent = evaluate(
         env.as_mut(),

@@ -22,6 +22,9 @@ pub struct EvalReport {
     pub mean_emd: Option<f64>,
     /// Mean over all steps of `r_g - r_UB` (never positive).
     pub mean_rg_minus_rub: Option<f64>,
+    /// Mean per-episode sum of the greedy EMD reward `r_g`: the imitator's own objective, which
+    /// (unlike the EMD of an episode to the demonstrations) also counts how long it stays close.
+    pub mean_imitation_return: Option<f64>,
 }
 
 /// The expert side of the scoring.
@@ -42,7 +45,7 @@ pub fn evaluate(
 ) -> anyhow::Result<EvalReport> {
     let mut returns = Vec::with_capacity(episodes);
     let (mut steps, mut progress) = (0.0, 0.0);
-    let (mut emd, mut gap, mut gap_steps) = (0.0, 0.0, 0usize);
+    let (mut emd, mut gap, mut gap_steps, mut imitation_return) = (0.0, 0.0, 0usize, 0.0);
     let mut rewarder = match scoring {
         Some(s) => Some(StreamRewarder::new(s.expert.clone(), &s.reward)?),
         None => None,
@@ -60,6 +63,7 @@ pub fn evaluate(
                 let r = rewarder
                     .step(&record.observations[t * o..(t + 1) * o], &record.actions[t * a..(t + 1) * a])?;
                 gap += r.r_g - r.r_ub;
+                imitation_return += r.r_g;
                 gap_steps += 1;
             }
         }
@@ -75,5 +79,6 @@ pub fn evaluate(
         mean_progress: progress / n,
         mean_emd: scoring.map(|_| emd / n),
         mean_rg_minus_rub: scoring.map(|_| gap / gap_steps.max(1) as f64),
+        mean_imitation_return: scoring.map(|_| imitation_return / n),
     })
 }

@@ -36,6 +36,7 @@ pub const COLUMNS: &[&str] = &[
     "eval_return_std",
     "eval_emd",
     "eval_rg_minus_rub",
+    "eval_imitation_return",
     "eval_progress",
     "train_return",
     "malformed",

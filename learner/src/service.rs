@@ -143,12 +143,15 @@ impl RunSummary {
 }
 
 /// Model selection without peeking at what the run must not know: an expert (env reward) is
-/// selected by its evaluation return; an imitator (EMD reward) by its true EMD to the
-/// demonstrations, never by the environment's return. Higher is better.
+/// selected by its evaluation return; an imitator (EMD reward) by its return in its own reward
+/// `r_g` on the evaluation episodes, never by the environment's return. Not by the true EMD: that
+/// compares each episode's own state distribution with the demonstrations whatever its length,
+/// so an imitator that falls after 680 of 1000 steps scored as well as one that held all 1000.
+/// Higher is better.
 pub fn selection_score(source: RewardSource, report: &EvalReport) -> Option<f64> {
     match source {
         RewardSource::Env => Some(report.mean_return),
-        RewardSource::Emd => report.mean_emd.map(|emd| -emd),
+        RewardSource::Emd => report.mean_imitation_return,
     }
 }
 
@@ -455,6 +458,9 @@ pub fn run(
             }
             if let Some(v) = report.mean_rg_minus_rub {
                 row.set("eval_rg_minus_rub", v);
+            }
+            if let Some(v) = report.mean_imitation_return {
+                row.set("eval_imitation_return", v);
             }
             if !intake.train_returns.is_empty() {
                 row.set(

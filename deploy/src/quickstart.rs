@@ -66,6 +66,12 @@ pub struct QuickstartArgs {
     /// locomotion tasks.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub standardize: bool,
+    /// Sharpness of the EMD reward `alpha exp(-beta T/sqrt(D) c)`. PWIL's 5 is set for
+    /// standardised atoms (unit spread per dimension); a mastered balance spreads 0.01-0.1 in raw
+    /// units, where 5 leaves the reward nearly flat. On the same demonstrations 20 held 1000 from
+    /// 8k env steps on, 5 reached 1000 once at 20k and fell back to 260-420 (BENCHMARKS.md).
+    #[arg(long, default_value_t = 20.0)]
+    pub beta: f64,
     /// Episodes of the final evaluation.
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
@@ -129,6 +135,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         actors: args.actors,
         total_env_steps: args.imitation_steps,
         demos: Some(demos_path.clone()),
+        reward: RewardConfig { beta: args.beta, ..Default::default() },
         expert: ExpertConfig {
             standardize: args.standardize,
             state_only: args.state_only,

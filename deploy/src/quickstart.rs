@@ -1,5 +1,6 @@
 //! `cemd quickstart`: the whole method on a fast task, end to end, on one machine:
-//! 1. train a TD3 expert on the environment's reward (`cemd expert`);
+//! 1. train a TD3 expert on the environment's reward (`cemd expert`), from fresh seeds until an
+//!    attempt masters the task;
 //! 2. record 5 deterministic expert episodes as demonstrations;
 //! 3. train CEMD-4 from those demonstrations alone, with 2 actors;
 //! 4. evaluate both on the same episodes and report return, normalized return and true EMD.
@@ -9,8 +10,10 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use anyhow::Context;
+use cemd_actor::rollout::derive_seed;
 use cemd_learner::evaluation::{evaluate, ExpertScoring};
 use cemd_learner::plots::{compare_returns, read_csv_series, Curve};
+use cemd_learner::service::RunSummary;
 use cemd_learner::{LearnerConfig, RewardSource, Variant};
 use cemd_proto::demos::Demonstrations;
 use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig};
@@ -19,8 +22,6 @@ use serde::Serialize;
 use crate::config::UpConfig;
 use crate::demos::{load_policy, record};
 use crate::up::up;
-use cemd_actor::rollout::derive_seed;
-use cemd_learner::service::RunSummary;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct QuickstartArgs {

@@ -39,7 +39,7 @@ pub struct QuickstartArgs {
     /// a policy that lets the cart drift into the end of the rail, depending on the seed
     /// (BENCHMARKS.md), so a fresh start beats training on. Tasks without a threshold make one
     /// attempt.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub expert_attempts: u64,
     /// Env steps of CEMD-4 training (it matched a mastered expert after 18-40k in our runs).
     #[arg(long, default_value_t = 50_000)]
@@ -116,22 +116,9 @@ fn phase_config(args: &QuickstartArgs, phase: &str) -> UpConfig {
 
 pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<QuickstartSummary> {
     let started = std::time::Instant::now();
-    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
-
-    let trained = train_expert(args, stop)?;
-    let (expert_cfg, expert_run) = (&trained.config, &trained.run);
-
-    eprintln!("[2/4] recording {} expert demonstrations", args.demos);
+    let mut env = cemd_actor::envs::make(&args.env)?;
+    let spec = env.spec().clone();
     let demos_path = args.run_dir.join("demos.npz");
-    // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
-    let expert_policy = expert_run.selected_policy().to_path_buf();
-    let recorded = record(&args.env, &expert_policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
-    tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
-
-    eprintln!(
-        "[3/4] training CEMD-4 from the demonstrations with {} actors ({} env steps)",
-        args.actors, args.imitation_steps
-    );
     let agent_cfg = UpConfig {
         actors: args.actors,
         total_env_steps: args.imitation_steps,
@@ -149,15 +136,31 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         },
         ..phase_config(args, "cemd4")
     };
+    // The imitation's settings are refused now rather than after minutes of expert training.
+    let agent_learner = agent_cfg.learner_config(spec.horizon);
+    agent_learner.check()?;
+    std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
+
+    let (trained, attempts_made) = train_expert(args, spec.reward_threshold, stop)?;
+    let (expert_cfg, expert_run) = (&trained.config, &trained.run);
+
+    eprintln!("[2/4] recording {} expert demonstrations", args.demos);
+    // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
+    let expert_policy = expert_run.selected_policy().to_path_buf();
+    let recorded = record(&args.env, &expert_policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
+    tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
+
+    eprintln!(
+        "[3/4] training CEMD-4 from the demonstrations with {} actors ({} env steps)",
+        args.actors, args.imitation_steps
+    );
     let agent_run = up(&agent_cfg, stop, true)?;
 
     eprintln!("[4/4] evaluating expert and agent on the same {} episodes", args.eval_episodes);
     let demos = Demonstrations::read_npz(&demos_path)?;
-    let mut env = cemd_actor::envs::make(&args.env)?;
-    let horizon = env.spec().horizon;
     let scoring = ExpertScoring {
         expert: Arc::new(ExpertSet::build(&demos, &agent_cfg.expert, args.seed)?),
-        reward: RewardConfig { horizon, ..agent_cfg.reward.clone() },
+        reward: agent_learner.service.reward,
     };
     let eval_seed = args.seed ^ 0x5EED;
     let expert = evaluate(
@@ -185,7 +188,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         normalized_return: agent.mean_return / expert.mean_return,
         emd_exact: agent.mean_emd.unwrap_or(f64::NAN),
         expert_emd_exact: expert.mean_emd.unwrap_or(f64::NAN),
-        expert_attempts: trained.attempts_made,
+        expert_attempts: attempts_made,
         demos_path,
         expert_run: expert_cfg.run_dir.clone(),
         agent_run: agent_cfg.run_dir.clone(),
@@ -219,20 +222,25 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
 struct ExpertAttempt {
     config: UpConfig,
     run: RunSummary,
-    /// Which attempt (from 1), and how many were made.
+    /// Which attempt, from 1.
     attempt: u64,
-    attempts_made: u64,
 }
 
 /// Trains TD3 experts on the env reward, attempt after attempt from fresh seeds, until one reaches
-/// the task's reward threshold, and returns the attempt with the best evaluation.
-fn train_expert(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<ExpertAttempt> {
+/// the task's reward threshold, and returns the attempt with the best evaluation and how many
+/// attempts were made.
+fn train_expert(
+    args: &QuickstartArgs,
+    reward_threshold: Option<f64>,
+    stop: &AtomicBool,
+) -> anyhow::Result<(ExpertAttempt, u64)> {
     // Each attempt is evaluated often, stops once it has mastered the task, and offers its
     // best-evaluated policy: TD3 can lose a mastered task again as it trains on.
-    let reward_threshold = cemd_actor::envs::make(&args.env)?.spec().reward_threshold;
-    let attempts = if reward_threshold.is_some() { args.expert_attempts.max(1) } else { 1 };
+    let attempts = if reward_threshold.is_some() { args.expert_attempts } else { 1 };
     let mut best: Option<(f64, ExpertAttempt)> = None;
+    let mut made = 0;
     for attempt in 1..=attempts {
+        made = attempt;
         eprintln!(
             "[1/4] training a TD3 expert on {}: attempt {attempt} of at most {attempts} ({} env steps at most)",
             args.env, args.expert_steps
@@ -256,15 +264,14 @@ fn train_expert(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Expe
         let mastered = reward_threshold.is_some_and(|t| score >= t);
         tracing::info!(attempt, best_return = score, mastered, "expert attempt finished");
         if best.as_ref().is_none_or(|(b, _)| score > *b) {
-            best = Some((score, ExpertAttempt { config: cfg, run, attempt, attempts_made: 0 }));
+            best = Some((score, ExpertAttempt { config: cfg, run, attempt }));
         }
-        if mastered || stop.load(std::sync::atomic::Ordering::Relaxed) || attempt == attempts {
-            let (_, mut chosen) = best.context("no expert attempt")?;
-            chosen.attempts_made = attempt;
-            return Ok(chosen);
+        if mastered || stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
         }
     }
-    anyhow::bail!("no expert attempt was made")
+    let (_, chosen) = best.context("no expert attempt was made")?;
+    Ok((chosen, made))
 }
 
 /// The table the quickstart prints.

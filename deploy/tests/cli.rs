@@ -27,35 +27,28 @@ fn bad_inputs_are_refused_before_anything_starts() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("bad.toml") && err.contains("actorz"), "{err}");
 
-    let out = cemd(&["up", "--env", "no-such-task", "--run-dir", dir.path().join("r").to_str().unwrap()]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("no-such-task"));
-
+    // Refused with `needle` in the error, before the run directory exists.
+    let run_dir = dir.path().join("r");
+    let refused = |command: &str, args: &[&str], needle: &str| {
+        let mut all = vec![command, "--run-dir", run_dir.to_str().unwrap()];
+        all.extend_from_slice(args);
+        let out = cemd(&all);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(needle), "{command} {args:?}: {err}");
+        assert!(!run_dir.exists(), "a refused run must not create its run directory ({args:?})");
+    };
+    refused("up", &["--env", "no-such-task"], "no-such-task");
     let missing = dir.path().join("missing.npz");
-    let out = cemd(&[
-        "up",
-        "--demos",
-        missing.to_str().unwrap(),
-        "--run-dir",
-        dir.path().join("r").to_str().unwrap(),
-    ]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("missing.npz"));
-    assert!(!dir.path().join("r").exists(), "a refused run must not create its run directory");
-
+    refused("up", &["--demos", missing.to_str().unwrap()], "missing.npz");
     let imitator_stopped_by_return = dir.path().join("stop.toml");
     std::fs::write(
         &imitator_stopped_by_return,
         "stop_at_return = 900.0\n[learner]\nreward_source = \"emd\"\n",
     )
     .unwrap();
-    let out = cemd(&[
-        "up",
-        "--config",
-        imitator_stopped_by_return.to_str().unwrap(),
-        "--run-dir",
-        dir.path().join("r").to_str().unwrap(),
-    ]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("stop_at_return"));
-    assert!(!dir.path().join("r").exists());
+    refused("up", &["--config", imitator_stopped_by_return.to_str().unwrap()], "stop_at_return");
+    refused("quickstart", &["--beta=-1"], "beta");
+    refused("quickstart", &["--expert-attempts", "0"], "expert-attempts");
 
     let policy = dir.path().join("policy.safetensors");
     std::fs::write(&policy, b"not safetensors").unwrap();

@@ -109,6 +109,9 @@ impl RunConfig {
             "eval_noise must be a finite number >= 0, got {}",
             service.eval_noise
         );
+        if self.learner.reward_source == RewardSource::Emd {
+            service.reward.agent_mass()?;
+        }
         if service.stop_at_return.is_some() && self.learner.reward_source != RewardSource::Env {
             bail!(
                 "stop_at_return is for experts (reward source `env`): an imitator must not be stopped by the env's return"
@@ -637,5 +640,11 @@ mod tests {
         }
         let err = expert(ServiceConfig { eval_every: 0, ..Default::default() }).check().unwrap_err();
         assert!(err.to_string().contains("eval_every"), "{err}");
+        let sharpness = RewardConfig { beta: -1.0, ..Default::default() };
+        let imitator = RunConfig {
+            learner: LearnerConfig { reward_source: RewardSource::Emd, ..Default::default() },
+            service: ServiceConfig { reward: sharpness, ..Default::default() },
+        };
+        assert!(imitator.check().unwrap_err().to_string().contains("beta"));
     }
 }

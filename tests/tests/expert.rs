@@ -56,4 +56,9 @@ min_inserts = 500
     assert!((1000..=3000).contains(&env_steps), "the run did not stop at its first evaluation: {summary}");
     assert!(summary["best_eval"]["mean_return"].as_f64().unwrap() >= 1.0, "{summary}");
     assert_eq!(Demonstrations::read_npz(&demos).unwrap().num_episodes(), 2);
+    assert!(
+        expert.output().contains("expert policy: ") && expert.output().contains("best_policy.safetensors"),
+        "the demonstrations were not recorded with the best-evaluated policy:\n{}",
+        expert.output()
+    );
 }

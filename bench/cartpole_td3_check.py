@@ -5,9 +5,8 @@ rail +-1 m, 4 substeps of 0.0165/4 s) with the textbook equations of motion inst
 it checks the tasks' design (reward, horizon, actuation) and what TD3 itself does on them, not
 the rapier build. Tasks: `swingup` (horizon 250, the reward of `SwingUpReward::default()`) and
 `balance` (`inverted-pendulum`: start within +-0.1 rad of upright, reward 1 per step, ends at
-|th| > 0.2, horizon 1000). TD3 as sfujim/TD3 (256-256, Adam 3e-4, batch 256, policy noise
-0.2/0.5, delay 2, exploration 0.1) with 1k random start steps. Prints the deterministic
-evaluation return (5 episodes) every `--eval-every` steps.
+|th| > 0.2, horizon 1000). TD3 is `td3_reference.py` (sfujim/TD3) with 1k random start steps.
+Prints the deterministic evaluation return (5 episodes) every `--eval-every` steps.
 
     pip install torch
     python3 bench/cartpole_td3_check.py --task swingup --steps 20000
@@ -15,14 +14,11 @@ evaluation return (5 episodes) every `--eval-every` steps.
 """
 
 import argparse
-import copy
 import math
-import time
 
 import numpy as np
-import torch
-import torch.nn as nn
-import torch.nn.functional as F
+
+from td3_reference import train
 
 M_CART, M_POLE, L_COM = 10.47, 5.0, 0.3
 I_POLE = M_POLE * (0.6**2 + 3 * 0.049**2) / 12.0  # about its centre, close enough for a capsule
@@ -75,10 +71,6 @@ class CartPole:
         return self.obs(), upright * centered * small_control * small_velocity, False, self.t >= self.horizon
 
 
-def mlp(i, o):
-    return nn.Sequential(nn.Linear(i, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, o))
-
-
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--task", choices=["swingup", "balance"], default="swingup")
@@ -89,65 +81,11 @@ def main():
     p.add_argument("--gamma", type=float, default=0.99)
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)
     env, eval_env = CartPole(args.task, args.seed), CartPole(args.task, args.seed + 100)
-    actor, q1, q2 = mlp(5, 1), mlp(6, 1), mlp(6, 1)
-    actor_t, q1_t, q2_t = copy.deepcopy(actor), copy.deepcopy(q1), copy.deepcopy(q2)
-    opt_a = torch.optim.Adam(actor.parameters(), lr=3e-4)
-    opt_q = torch.optim.Adam(list(q1.parameters()) + list(q2.parameters()), lr=3e-4)
-    pi = lambda net, s: torch.tanh(net(s))
-    S, A, R, S2, D = (np.zeros((args.steps, d), np.float32) for d in (5, 1, 1, 5, 1))
-
-    def evaluate():
-        total = 0.0
-        for _ in range(5):
-            s, done = eval_env.reset(), False
-            while not done:
-                with torch.no_grad():
-                    a = pi(actor, torch.as_tensor(s)[None])[0].numpy()
-                s, r, terminated, truncated = eval_env.step(a)
-                total += r
-                done = terminated or truncated
-        return total / 5
-
-    s, start = env.reset(), time.time()
-    for t in range(args.steps):
-        if t < args.start:
-            a = rng.uniform(-1, 1, 1).astype(np.float32)
-        else:
-            with torch.no_grad():
-                a = pi(actor, torch.as_tensor(s)[None])[0].numpy()
-            a = np.clip(a + rng.normal(0, 0.1, 1), -1, 1).astype(np.float32)
-        s2, r, terminated, truncated = env.step(a)
-        # Only termination stops bootstrapping; the time limit's truncation does not.
-        S[t], A[t], R[t], S2[t], D[t] = s, a, r, s2, float(terminated)
-        s = env.reset() if terminated or truncated else s2
-        if t >= args.start:
-            idx = rng.integers(0, t + 1, 256)
-            sb, ab, rb, s2b, db = (torch.as_tensor(x[idx]) for x in (S, A, R, S2, D))
-            with torch.no_grad():
-                noise = (torch.randn_like(ab) * 0.2).clamp(-0.5, 0.5)
-                a2 = (pi(actor_t, s2b) + noise).clamp(-1, 1)
-                sa2 = torch.cat([s2b, a2], 1)
-                y = rb + args.gamma * (1 - db) * torch.min(q1_t(sa2), q2_t(sa2))
-            sa = torch.cat([sb, ab], 1)
-            loss_q = F.mse_loss(q1(sa), y) + F.mse_loss(q2(sa), y)
-            opt_q.zero_grad()
-            loss_q.backward()
-            opt_q.step()
-            if t % 2 == 0:
-                loss_a = -q1(torch.cat([sb, pi(actor, sb)], 1)).mean()
-                opt_a.zero_grad()
-                loss_a.backward()
-                opt_a.step()
-                with torch.no_grad():
-                    for net, tgt in ((actor, actor_t), (q1, q1_t), (q2, q2_t)):
-                        for p_, pt in zip(net.parameters(), tgt.parameters()):
-                            pt.mul_(0.995).add_(0.005 * p_)
-        if (t + 1) % args.eval_every == 0:
-            print(f"steps {t + 1} eval return {evaluate():.1f} / {eval_env.horizon} ({time.time() - start:.0f} s)", flush=True)
+    horizon = eval_env.horizon
+    train(env, eval_env, 5, 1, args.steps, start=args.start, eval_every=args.eval_every, seed=args.seed,
+          gamma=args.gamma, threads=args.threads,
+          on_eval=lambda t, ret, sec: print(f"steps {t} eval return {ret:.1f} / {horizon} ({sec:.0f} s)", flush=True))
 
 
 if __name__ == "__main__":

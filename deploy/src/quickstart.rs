@@ -171,7 +171,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
         0.0,
         Some(&scoring),
     )?;
-    // The agent is its best policy by its own EMD reward on evaluation episodes (it never sees the env reward).
+    // The agent is its last policy (see `selection_score`: it never sees the env reward).
     let agent_policy = agent_run.selected_policy();
     let agent = evaluate(
         env.as_mut(),

@@ -146,15 +146,18 @@ impl RunSummary {
 }
 
 /// Model selection without peeking at what the run must not know: an expert (env reward) is
-/// selected by its evaluation return; an imitator (EMD reward) by its return in its own reward
-/// `r_g` on the evaluation episodes, never by the environment's return. Not by the true EMD: that
-/// compares each episode's own state distribution with the demonstrations whatever its length,
-/// so an imitator that falls after 680 of 1000 steps scored as well as one that held all 1000.
-/// Higher is better.
+/// selected by its evaluation return. An imitator is not selected at all: its policy is the last
+/// one. It must not see the environment's return, and neither of its own signals picks well
+/// (BENCHMARKS.md, quickstart): the true EMD compares each episode's own state distribution with
+/// the demonstrations whatever its length, so one that fell after 680 of 1000 steps scored as well
+/// as one that held all 1000; its return in its own reward `r_g` (`eval_imitation_return`) varies
+/// more with where in the demonstrations' states a policy sits than with how long it holds, and
+/// picked a 786-return policy over later 1000s. In 16 of 18 quickstart runs the last policy did at
+/// least as well as the selected one, and 3% worse at most in the other two. Higher is better.
 pub fn selection_score(source: RewardSource, report: &EvalReport) -> Option<f64> {
     match source {
         RewardSource::Env => Some(report.mean_return),
-        RewardSource::Emd => report.mean_imitation_return,
+        RewardSource::Emd => None,
     }
 }
 
@@ -646,5 +649,36 @@ mod tests {
             service: ServiceConfig { reward: sharpness, ..Default::default() },
         };
         assert!(imitator.check().unwrap_err().to_string().contains("beta"));
+    }
+
+    #[test]
+    fn an_expert_is_selected_by_its_return_an_imitator_not_at_all() {
+        let report = EvalReport {
+            episodes: 5,
+            mean_return: 700.0,
+            std_return: 0.0,
+            mean_steps: 700.0,
+            mean_progress: 0.0,
+            mean_emd: Some(0.2),
+            mean_rg_minus_rub: Some(-0.1),
+            mean_imitation_return: Some(1600.0),
+        };
+        assert_eq!(selection_score(RewardSource::Env, &report), Some(700.0));
+        assert_eq!(selection_score(RewardSource::Emd, &report), None);
+        let summary = RunSummary {
+            env_steps: 1,
+            updates: 1,
+            wall_s: 1.0,
+            updates_per_s: 1.0,
+            final_eval: None,
+            malformed: 0,
+            policy_path: "run/policy.safetensors".into(),
+            best_policy_path: None,
+            best_eval: None,
+            best_at_env_steps: None,
+        };
+        assert_eq!(summary.selected_policy(), std::path::Path::new("run/policy.safetensors"));
+        let best = RunSummary { best_policy_path: Some("run/best_policy.safetensors".into()), ..summary };
+        assert_eq!(best.selected_policy(), std::path::Path::new("run/best_policy.safetensors"));
     }
 }

@@ -45,7 +45,7 @@ fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot
     for attempt in ["expert-1", "expert-2"] {
         assert!(run_dir.join(attempt).join("metrics.csv").exists(), "{attempt} left no metrics");
     }
-    for file in ["demos.npz", "quickstart.png", "quickstart.svg", "cemd4/best_policy.safetensors"] {
+    for file in ["demos.npz", "quickstart.png", "quickstart.svg", "cemd4/policy.safetensors"] {
         assert!(run_dir.join(file).exists(), "{file} missing");
     }
     assert!(quickstart.output().contains("normalized return"), "no table printed:\n{}", quickstart.output());

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from td3_reference import train
+from td3_reference import add_arguments, train_with
 
 M_CART, M_POLE, L_COM = 10.47, 5.0, 0.3
 I_POLE = M_POLE * (0.6**2 + 3 * 0.049**2) / 12.0  # about its centre, close enough for a capsule
@@ -74,18 +74,12 @@ class CartPole:
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--task", choices=["swingup", "balance"], default="swingup")
-    p.add_argument("--steps", type=int, default=20000)
-    p.add_argument("--start", type=int, default=1000)
-    p.add_argument("--eval-every", type=int, default=2500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--threads", type=int, default=1)
+    add_arguments(p, steps=20000, eval_every=2500)
     args = p.parse_args()
     env, eval_env = CartPole(args.task, args.seed), CartPole(args.task, args.seed + 100)
     horizon = eval_env.horizon
-    train(env, eval_env, 5, 1, args.steps, start=args.start, eval_every=args.eval_every, seed=args.seed,
-          gamma=args.gamma, threads=args.threads,
-          on_eval=lambda t, ret, sec: print(f"steps {t} eval return {ret:.1f} / {horizon} ({sec:.0f} s)", flush=True))
+    train_with(args, env, eval_env, 5, 1,
+               on_eval=lambda t, ret, sec: print(f"steps {t} eval return {ret:.1f} / {horizon} ({sec:.0f} s)", flush=True))
 
 
 if __name__ == "__main__":

@@ -8,15 +8,11 @@ Setup: see `pybullet_tasks.py` (and pip install torch).
 import argparse
 
 from pybullet_tasks import CLASSES, Task
-from td3_reference import train
+from td3_reference import add_arguments, train_with
 
 p = argparse.ArgumentParser()
 p.add_argument("--task", choices=sorted(CLASSES), default="ant")
-p.add_argument("--steps", type=int, default=100_000)
-p.add_argument("--eval-every", type=int, default=12_500)
-p.add_argument("--seed", type=int, default=0)
-p.add_argument("--threads", type=int, default=1)
+add_arguments(p, steps=100_000, eval_every=12_500)
 args = p.parse_args()
 env, eval_env = Task(args.task, args.seed), Task(args.task, args.seed + 100)
-train(env, eval_env, env.obs_dim, env.act_dim, args.steps, eval_every=args.eval_every, seed=args.seed,
-      threads=args.threads)
+train_with(args, env, eval_env, env.obs_dim, env.act_dim)

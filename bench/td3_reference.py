@@ -85,3 +85,19 @@ def train(env, eval_env, obs_dim, act_dim, steps, start=1000, eval_every=2500, e
         if (t + 1) % eval_every == 0:
             on_eval(t + 1, evaluate(actor, eval_env, eval_episodes), time.time() - began)
     return actor
+
+
+def add_arguments(parser, steps, eval_every):
+    """The training flags every reference check takes, with its own defaults for the budget."""
+    parser.add_argument("--steps", type=int, default=steps)
+    parser.add_argument("--start", type=int, default=1000)
+    parser.add_argument("--eval-every", type=int, default=eval_every)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gamma", type=float, default=0.99)
+    parser.add_argument("--threads", type=int, default=1)
+
+
+def train_with(args, env, eval_env, obs_dim, act_dim, on_eval=None):
+    """`train` with the flags of `add_arguments`."""
+    return train(env, eval_env, obs_dim, act_dim, args.steps, start=args.start, eval_every=args.eval_every,
+                 seed=args.seed, gamma=args.gamma, threads=args.threads, on_eval=on_eval)

@@ -14,8 +14,8 @@ use cemd_proto::policy::PolicyNet;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const COLUMNS: [&str; 7] =
-    ["steps", "alive", "progress", "electricity", "joints_at_limit", "total", "distance_m"];
+/// Summed per step; the episode's distance walked (`distance_m`) follows them.
+const SUMMED: [&str; 6] = ["steps", "alive", "progress", "electricity", "joints_at_limit", "total"];
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -32,11 +32,11 @@ fn main() -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut action = vec![0.0; act_dim];
 
-    println!("episode,{}", COLUMNS.join(","));
-    let mut mean = [0.0f64; COLUMNS.len()];
+    println!("episode,{},distance_m", SUMMED.join(","));
+    let mut mean = [0.0f64; SUMMED.len() + 1];
     for episode in 0..episodes {
         let mut observation = env.reset(seed.wrapping_add(episode as u64));
-        let mut sums = [0.0f64; COLUMNS.len()];
+        let mut sums = [0.0f64; SUMMED.len() + 1];
         loop {
             match &policy {
                 Some(net) => net.act(&observation, &mut action)?,
@@ -59,7 +59,7 @@ fn main() -> anyhow::Result<()> {
                 break;
             }
         }
-        sums[6] = f64::from(env.progress());
+        sums[SUMMED.len()] = f64::from(env.progress());
         let cells: Vec<String> = sums.iter().map(|v| format!("{v:.2}")).collect();
         println!("{episode},{}", cells.join(","));
         mean.iter_mut().zip(sums).for_each(|(m, s)| *m += s / episodes as f64);

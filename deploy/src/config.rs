@@ -50,8 +50,11 @@ pub struct UpConfig {
     pub eval_noise: f32,
     /// End an expert's run once an evaluation's mean return reaches this (reward source `env` only).
     pub stop_at_return: Option<f64>,
-    /// Checkpoint every this many updates (0: at the end only).
+    /// Checkpoint every this many updates, besides after every evaluation and at the end.
     pub checkpoint_every: u64,
+    /// Continue the run in `run_dir` from its checkpoint (`cemd up --resume`): counters, replay,
+    /// evaluation schedule and metrics go on where it was stopped or killed.
+    pub resume: bool,
     pub learner: LearnerConfig,
     pub rate: RateLimiterConfig,
     pub expert: ExpertConfig,
@@ -80,6 +83,7 @@ impl Default for UpConfig {
             eval_noise: 0.0,
             stop_at_return: None,
             checkpoint_every: 0,
+            resume: false,
             learner: LearnerConfig::default(),
             rate: RateLimiterConfig::default(),
             expert: ExpertConfig::default(),
@@ -116,7 +120,7 @@ impl UpConfig {
                 stop_at_return: self.stop_at_return,
                 checkpoint_every: self.checkpoint_every,
                 run_dir: self.run_dir.clone(),
-                resume: false,
+                resume: self.resume,
             },
         }
     }

@@ -2,13 +2,14 @@
 //! server, the learner and N actors as child processes (itself, in component mode), shows progress
 //! from the metrics topic, and stops everything together.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
 use cemd_fabric::channel::wait_alive;
 use cemd_fabric::{open_session, Inbox, ZenohArgs};
+use cemd_learner::resume::RunState;
 use cemd_learner::service::RunSummary;
 use cemd_proto::demos::Demonstrations;
 use cemd_proto::keys::{Component, Keys};
@@ -71,6 +72,20 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
             bail!("the emd reward source needs demonstrations: set `demos` (or --demos)");
         };
         Demonstrations::read_npz(demos)?;
+    }
+    if config.resume {
+        match cemd_learner::resume::state(&config.run_dir)? {
+            RunState::Fresh => bail!("nothing to resume: {} holds no checkpoint", config.run_dir.display()),
+            RunState::Finished(p) if config.total_env_steps <= p.config.service.total_env_steps => {
+                eprintln!(
+                    "{}: the run is finished ({} env steps); nothing to resume",
+                    config.run_dir.display(),
+                    p.env_steps
+                );
+                return cemd_learner::service::read_summary(&config.run_dir);
+            }
+            RunState::Interrupted(_) | RunState::Finished(_) => {}
+        }
     }
     let dirs = [config.run_dir.join("components"), config.run_dir.join("logs")];
     for d in &dirs {
@@ -163,10 +178,7 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         Ending::Interrupted => bail!("interrupted"),
         Ending::Finished => {}
     }
-    let summary_path: PathBuf = config.run_dir.join("summary.json");
-    let text = std::fs::read_to_string(&summary_path)
-        .with_context(|| format!("reading {}", summary_path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", summary_path.display()))
+    cemd_learner::service::read_summary(&config.run_dir)
 }
 
 /// Component configs of different types, written the same way.

@@ -2,8 +2,9 @@
 //! `state.json` (format version, config, dimensions, step counters, RNG state). A resumed learner makes
 //! exactly the updates the uninterrupted one would have made, given the same replay contents.
 //!
-//! The replay buffer is not part of the checkpoint (it is large and refilled by the actors); neither are
-//! the expert demonstrations of the BC metric (set them again after loading).
+//! This is the learner's part; a service run's checkpoint adds the replay buffer and the run's
+//! progress ([`crate::resume`]). The expert demonstrations of the BC metric are not saved (set them
+//! again after loading).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -18,8 +19,8 @@ use crate::mlp::MlpGroup;
 use crate::LearnerError;
 
 const CHECKPOINT_FORMAT_VERSION: u32 = 1;
-const NETWORKS_FILE: &str = "networks.safetensors";
-const STATE_FILE: &str = "state.json";
+pub(crate) const NETWORKS_FILE: &str = "networks.safetensors";
+pub(crate) const STATE_FILE: &str = "state.json";
 
 #[derive(Serialize, Deserialize)]
 struct CheckpointState {

@@ -8,7 +8,8 @@
 //! - [`matmul`]: the AVX-512 batched matmul the passes run on (candle's matmul elsewhere).
 //! - [`learner`]: [`Learner`], one TD3 update at a time.
 //! - [`metrics`]: per-window averages ([`UpdateMetrics`]).
-//! - [`checkpoint`]: save / resume.
+//! - [`checkpoint`]: the learner's save / load; [`resume`]: a whole service run's (replay and
+//!   progress too), written so that a kill at any moment leaves a usable checkpoint.
 //! - [`allocator`]: malloc tuning for the update's temporaries.
 //! - [`bench`]: the `cemd-learner bench` speed measurement.
 //!
@@ -29,6 +30,7 @@ pub mod mlp;
 pub mod plots;
 pub mod rate_limiter;
 pub mod replay;
+pub mod resume;
 pub mod run_dir;
 pub mod service;
 pub mod tensorboard;

@@ -9,6 +9,9 @@
 
 use std::collections::HashMap;
 
+mod snapshot;
+pub use snapshot::SnapshotError;
+
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 

@@ -6,7 +6,7 @@
 //! <run_dir>/events.out.tfevents.* TensorBoard scalars, the same values
 //! <run_dir>/learning_curves.png  evaluation return and true EMD against env steps (and .svg)
 //! <run_dir>/policy.safetensors   the latest policy (cemd_proto::policy format)
-//! <run_dir>/checkpoint/          the learner's checkpoint, for --resume
+//! <run_dir>/checkpoint/          the run's checkpoint, for --resume (crate::resume)
 //! <run_dir>/summary.json         final figures
 //! ```
 
@@ -89,6 +89,71 @@ impl RunDir {
         Ok(RunDir { root: root.to_path_buf(), csv, events, rows: Vec::new() })
     }
 
+    /// Reopens the run directory of an interrupted run at its checkpoint: `metrics.csv` keeps its
+    /// first `rows` data rows (those logged after the checkpoint are dropped, so the resumed run
+    /// logs each evaluation once), and TensorBoard's events are rewritten from them into one file.
+    /// Fewer rows than the checkpoint counted, or other columns, are refused.
+    pub fn resume(root: &Path, resolved_config_toml: &str, rows: usize) -> std::io::Result<Self> {
+        let invalid = |msg: String| std::io::Error::new(std::io::ErrorKind::InvalidData, msg);
+        let csv_path = root.join("metrics.csv");
+        let text = fs::read_to_string(&csv_path)?;
+        let mut lines = text.lines();
+        let header = lines.next().unwrap_or_default();
+        if header != COLUMNS.join(",") {
+            return Err(invalid(format!("{}: its columns are not this build's", csv_path.display())));
+        }
+        let kept: Vec<&str> = lines.take(rows).collect();
+        if kept.len() < rows {
+            return Err(invalid(format!(
+                "{} has {} rows, the checkpoint counted {rows}",
+                csv_path.display(),
+                kept.len()
+            )));
+        }
+        let mut parsed = Vec::with_capacity(rows);
+        for line in &kept {
+            let mut row = Row::default();
+            for (column, cell) in COLUMNS.iter().zip(line.split(',')) {
+                if !cell.is_empty() {
+                    let v = cell
+                        .parse::<f64>()
+                        .map_err(|_| invalid(format!("{}: `{cell}` is not a number", csv_path.display())))?;
+                    row.set(column, v);
+                }
+            }
+            parsed.push(row);
+        }
+        let mut body = String::from(header);
+        body.push('\n');
+        for line in &kept {
+            body.push_str(line);
+            body.push('\n');
+        }
+        cemd_proto::durable::write_atomic(&csv_path, body.as_bytes())?;
+        for entry in fs::read_dir(root)? {
+            let path = entry?.path();
+            if path.file_name().is_some_and(|n| n.to_string_lossy().starts_with("events.out.tfevents.")) {
+                fs::remove_file(&path)?;
+            }
+        }
+        fs::write(root.join("config.toml"), resolved_config_toml)?;
+        let csv = BufWriter::new(fs::OpenOptions::new().append(true).open(&csv_path)?);
+        let mut events = EventWriter::create(root)?;
+        for row in &parsed {
+            events.scalars(Self::step_of(row), &Self::scalars_of(row))?;
+        }
+        events.flush()?;
+        Ok(RunDir { root: root.to_path_buf(), csv, events, rows: parsed })
+    }
+
+    fn step_of(row: &Row) -> u64 {
+        row.get("env_steps").unwrap_or(0.0) as u64
+    }
+
+    fn scalars_of(row: &Row) -> Vec<(&str, f64)> {
+        row.values.iter().filter(|(c, _)| *c != "env_steps").copied().collect()
+    }
+
     fn clear_earlier_run(root: &Path) -> std::io::Result<()> {
         for entry in fs::read_dir(root)? {
             let path = entry?.path();
@@ -98,6 +163,13 @@ impl RunDir {
             if earlier && path.is_file() {
                 tracing::warn!(file = %path.display(), "replacing a file of an earlier run");
                 fs::remove_file(&path)?;
+            }
+            // An earlier run's checkpoint must not be resumed into this one.
+            let checkpoint =
+                matches!(name.as_str(), "checkpoint" | "checkpoint.partial" | "checkpoint.previous");
+            if checkpoint && path.is_dir() {
+                tracing::warn!(dir = %path.display(), "removing an earlier run's checkpoint");
+                fs::remove_dir_all(&path)?;
             }
         }
         Ok(())
@@ -122,10 +194,7 @@ impl RunDir {
             .collect();
         writeln!(self.csv, "{}", cells.join(","))?;
         self.csv.flush()?;
-        let step = row.get("env_steps").unwrap_or(0.0) as u64;
-        let scalars: Vec<(&str, f64)> =
-            row.values.iter().filter(|(c, _)| *c != "env_steps").copied().collect();
-        self.events.scalars(step, &scalars)?;
+        self.events.scalars(Self::step_of(&row), &Self::scalars_of(&row))?;
         self.events.flush()?;
         self.rows.push(row);
         Ok(())

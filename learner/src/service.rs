@@ -24,6 +24,7 @@ use zenoh::Wait;
 
 use crate::evaluation::{evaluate, EvalReport, ExpertScoring};
 use crate::rate_limiter::{RateLimiter, RateLimiterConfig};
+use crate::resume::{self, Best, Progress, RunState};
 use crate::run_dir::{Row, RunDir};
 use crate::{Learner, LearnerConfig, ReplayBuffer, RewardSource, Transition};
 
@@ -60,11 +61,15 @@ pub struct ServiceConfig {
     /// this, e.g. a task's maximum: TD3 may lose a mastered task again as it trains on. Refused for
     /// the `emd` source, which must not be steered by the environment's return.
     pub stop_at_return: Option<f64>,
-    /// Checkpoint every this many updates (0: only at the end).
+    /// Checkpoint every this many updates, besides after every evaluation and at the end (0: only
+    /// those).
     pub checkpoint_every: u64,
     /// Where metrics, plots, policy and checkpoints go.
     pub run_dir: PathBuf,
-    /// Start from `<run_dir>/checkpoint` (replay is not checkpointed: warm-up refills it).
+    /// Continue the run of `run_dir` from its checkpoint (`crate::resume`): replay, counters,
+    /// evaluation schedule and metrics go on where the checkpoint left them. Refused when the
+    /// settings differ from the checkpoint's (except `total_env_steps`, `checkpoint_every`,
+    /// `run_dir` and `run`); a finished run is reported and left unchanged.
     pub resume: bool,
 }
 
@@ -281,15 +286,40 @@ pub fn run(
     }
     let mut learner_cfg = learner_cfg;
     learner_cfg.max_action = spec.action_high.iter().cloned().fold(0.0, f32::max);
-    let mut run_dir = RunDir::create(
-        &service.run_dir,
-        &toml::to_string(&RunConfig { learner: learner_cfg.clone(), service: service.clone() })?,
-        service.resume,
-    )?;
-    let mut learner = if service.resume {
-        Learner::load_checkpoint(&run_dir.checkpoint_dir()).context("resuming from the checkpoint")?
+    let resolved = RunConfig { learner: learner_cfg.clone(), service: service.clone() };
+    let restored = if service.resume {
+        match resume::state(&service.run_dir)? {
+            RunState::Fresh => {
+                bail!("nothing to resume: {} holds no checkpoint", service.run_dir.display())
+            }
+            RunState::Finished(p) if service.total_env_steps <= p.config.service.total_env_steps => {
+                resume::check_same_settings(&p.config, &resolved)?;
+                tracing::info!(env_steps = p.env_steps, "the run is finished; nothing to resume");
+                return read_summary(&service.run_dir);
+            }
+            RunState::Interrupted(p) | RunState::Finished(p) => {
+                resume::check_same_settings(&p.config, &resolved)?;
+                let r =
+                    resume::load(&service.run_dir, spec.obs_dim, spec.act_dim, learner_cfg.replay_capacity)?;
+                tracing::info!(env_steps = r.progress.env_steps, updates = r.progress.updates, "resuming");
+                Some(r)
+            }
+        }
     } else {
-        Learner::new(&learner_cfg, spec.obs_dim, spec.act_dim)?
+        None
+    };
+    let config_toml = toml::to_string(&resolved)?;
+    let mut run_dir = match &restored {
+        Some(r) => RunDir::resume(&service.run_dir, &config_toml, r.progress.csv_rows)?,
+        None => RunDir::create(&service.run_dir, &config_toml, false)?,
+    };
+    let (mut learner, mut replay, progress) = match restored {
+        Some(r) => (r.learner, r.replay, Some(r.progress)),
+        None => (
+            Learner::new(&learner_cfg, spec.obs_dim, spec.act_dim)?,
+            ReplayBuffer::new(learner_cfg.replay_capacity, spec.obs_dim, spec.act_dim),
+            None,
+        ),
     };
     let scoring = match &demos {
         Some(d) => {
@@ -299,7 +329,6 @@ pub fn run(
         }
         None => None,
     };
-    let mut replay = ReplayBuffer::new(learner_cfg.replay_capacity, spec.obs_dim, spec.act_dim);
 
     // The fabric.
     let session = open_session(zenoh)?;
@@ -331,21 +360,26 @@ pub fn run(
         .wait()
         .map_err(anyhow::Error::msg)?;
     let started = Instant::now();
+    // A resumed run continues every counter of its checkpoint. Not restored: the per-actor receipt
+    // counts (the actors are new incarnations that count from 0) and the running returns of
+    // episodes the old actors never finished.
+    let earlier_wall_s = progress.as_ref().map_or(0.0, |p| p.wall_s);
     let mut intake = Intake {
-        counters: Counters::default(),
-        env_steps: 0,
+        counters: Counters { malformed: progress.as_ref().map_or(0, |p| p.malformed), ..Counters::default() },
+        env_steps: progress.as_ref().map_or(0, |p| p.env_steps),
         by_actor: Default::default(),
-        train_returns: Vec::new(),
+        train_returns: progress.as_ref().map_or_else(Vec::new, |p| p.train_returns.clone()),
         running_return: Default::default(),
     };
-    let mut version = 0u64;
-    let mut next_eval = service.eval_every;
+    let mut version = progress.as_ref().map_or(0, |p| p.policy_version);
+    let mut next_eval = progress.as_ref().map_or(service.eval_every, |p| p.next_eval);
     let mut last_pace = Instant::now() - Duration::from_secs(1);
     let mut last_metrics = Instant::now();
-    let mut window_start = (Instant::now(), 0u64, 0u64);
-    let mut last_eval: Option<EvalReport> = None;
-    let mut last_eval_at: Option<u64> = None;
-    let mut best: Option<(f64, EvalReport, u64)> = None;
+    let mut window_start = (Instant::now(), intake.env_steps, learner.num_updates());
+    let mut last_eval: Option<EvalReport> = progress.as_ref().and_then(|p| p.last_eval.clone());
+    let mut last_eval_at: Option<u64> = progress.as_ref().and_then(|p| p.last_eval_at);
+    let mut best: Option<Best> = progress.as_ref().and_then(|p| p.best.clone());
+    let wall_s = |started: &Instant| earlier_wall_s + started.elapsed().as_secs_f64();
     let broadcast = |learner: &Learner, version: u64| -> anyhow::Result<()> {
         let message = PolicyWeights {
             run: keys.run().to_string(),
@@ -368,7 +402,36 @@ pub fn run(
     if std::env::var_os("CEMD_NO_PROGRESS").is_some() {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    if version > 0 {
+        // Resumed: actors (new or waiting) act with the checkpoint's policy at once.
+        broadcast(&learner, version)?;
+    }
+    let checkpoint = |learner: &Learner,
+                      replay: &ReplayBuffer,
+                      run_dir: &RunDir,
+                      intake: &Intake,
+                      at: Checkpoint<'_>|
+     -> anyhow::Result<()> {
+        let progress = Progress {
+            format_version: 1,
+            config: resolved.clone(),
+            env_steps: intake.env_steps,
+            updates: learner.num_updates(),
+            policy_version: at.version,
+            next_eval: at.next_eval,
+            last_eval_at: at.last_eval_at,
+            last_eval: at.last_eval.cloned(),
+            best: at.best.cloned(),
+            csv_rows: run_dir.rows().len(),
+            wall_s: at.wall_s,
+            malformed: intake.counters.malformed,
+            train_returns: intake.train_returns.clone(),
+            finished: at.finished,
+        };
+        resume::save(run_dir.root(), learner, replay, &progress).context("writing the checkpoint")
+    };
 
+    let mut finished = false;
     loop {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested");
@@ -407,13 +470,22 @@ pub fn run(
                 broadcast(&learner, version)?;
             }
             if service.checkpoint_every > 0 && learner.num_updates() % service.checkpoint_every == 0 {
-                learner.save_checkpoint(&run_dir.checkpoint_dir())?;
+                let at = Checkpoint {
+                    version,
+                    next_eval,
+                    last_eval_at,
+                    last_eval: last_eval.as_ref(),
+                    best: best.as_ref(),
+                    wall_s: wall_s(&started),
+                    finished: false,
+                };
+                checkpoint(&learner, &replay, &run_dir, &intake, at)?;
             }
         }
 
         // 4. Evaluate and log.
         let caught_up = !limiter.can_update(intake.env_steps, learner.num_updates());
-        let mut finished = intake.env_steps >= service.total_env_steps && caught_up;
+        finished = intake.env_steps >= service.total_env_steps && caught_up;
         // Due once the updates owed to `next_eval` env steps are made, so every evaluation point
         // sits at the same (env steps, updates) however fast the actors run.
         let due =
@@ -437,7 +509,7 @@ pub fn run(
             let mut row = Row::default();
             row.set("env_steps", intake.env_steps as f64)
                 .set("updates", learner.num_updates() as f64)
-                .set("wall_s", started.elapsed().as_secs_f64())
+                .set("wall_s", wall_s(&started))
                 .set("updates_per_s", (learner.num_updates() - updates0) as f64 / dt)
                 .set("env_steps_per_s", (intake.env_steps - steps0) as f64 / dt)
                 .set("replay_size", replay.len() as f64)
@@ -493,12 +565,12 @@ pub fn run(
             });
             metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
             let score = selection_score(learner_cfg.reward_source, &report);
-            if let Some(score) = score.filter(|s| best.as_ref().is_none_or(|(b, _, _)| s > b)) {
+            if let Some(score) = score.filter(|s| best.as_ref().is_none_or(|b| *s > b.score)) {
                 run_dir.write_file(
                     "best_policy.safetensors",
                     &learner.policy()?.to_safetensors(version.max(1)),
                 )?;
-                best = Some((score, report.clone(), intake.env_steps));
+                best = Some(Best { score, report: report.clone(), env_steps: intake.env_steps });
             }
             if service.stop_at_return.is_some_and(|target| report.mean_return >= target) {
                 tracing::info!(
@@ -510,6 +582,19 @@ pub fn run(
             }
             last_eval = Some(report);
             window_start = (Instant::now(), intake.env_steps, learner.num_updates());
+            // After every logged row, so a resume never logs a row twice nor loses one.
+            if !finished {
+                let at = Checkpoint {
+                    version,
+                    next_eval,
+                    last_eval_at,
+                    last_eval: last_eval.as_ref(),
+                    best: best.as_ref(),
+                    wall_s: wall_s(&started),
+                    finished: false,
+                };
+                checkpoint(&learner, &replay, &run_dir, &intake, at)?;
+            }
         }
         if last_metrics.elapsed() >= Duration::from_secs(1) {
             let record = serde_json::json!({
@@ -530,12 +615,21 @@ pub fn run(
         }
     }
 
-    // 5. Leave the results.
+    // 5. Leave the results: a stopped run its checkpoint, a finished one its summary too.
     bar.finish_and_clear();
     let policy_bytes = learner.policy()?.to_safetensors(version.max(1));
     run_dir.write_file("policy.safetensors", &policy_bytes)?;
-    learner.save_checkpoint(&run_dir.checkpoint_dir())?;
-    let wall = started.elapsed().as_secs_f64();
+    let wall = wall_s(&started);
+    let at = Checkpoint {
+        version,
+        next_eval,
+        last_eval_at,
+        last_eval: last_eval.as_ref(),
+        best: best.as_ref(),
+        wall_s: wall,
+        finished,
+    };
+    checkpoint(&learner, &replay, &run_dir, &intake, at)?;
     let summary = RunSummary {
         env_steps: intake.env_steps,
         updates: learner.num_updates(),
@@ -545,13 +639,33 @@ pub fn run(
         malformed: intake.counters.malformed,
         policy_path: run_dir.root().join("policy.safetensors"),
         best_policy_path: best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
-        best_at_env_steps: best.as_ref().map(|b| b.2),
-        best_eval: best.map(|b| b.1),
+        best_at_env_steps: best.as_ref().map(|b| b.env_steps),
+        best_eval: best.map(|b| b.report),
     };
-    run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
-    let done = serde_json::json!({"kind": "finished", "summary": &summary});
-    metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &done))?;
+    if finished {
+        run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
+        let done = serde_json::json!({"kind": "finished", "summary": &summary});
+        metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &done))?;
+    }
     Ok(summary)
+}
+
+/// Where a checkpoint is taken: the loop's state that is not in the learner, replay or intake.
+struct Checkpoint<'a> {
+    version: u64,
+    next_eval: u64,
+    last_eval_at: Option<u64>,
+    last_eval: Option<&'a EvalReport>,
+    best: Option<&'a Best>,
+    wall_s: f64,
+    finished: bool,
+}
+
+/// The summary a finished run left in `run_dir`.
+pub fn read_summary(run_dir: &std::path::Path) -> anyhow::Result<RunSummary> {
+    let path = run_dir.join("summary.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", path.display()))
 }
 
 /// `cemd-learner run`: a config file and flags that override it.

@@ -1,6 +1,8 @@
 //! Behaviour of the learner through its public API: variants, checkpoints, metrics, learning.
 
 use cemd_learner::bench::random_replay;
+use cemd_learner::resume::{self, Progress, RunState};
+use cemd_learner::service::RunConfig;
 use cemd_learner::{Learner, LearnerConfig, ReplayBuffer, RewardSource, Transition, Variant};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -116,6 +118,121 @@ fn checkpoint_resume_makes_the_same_updates() {
     let (ta, tb) = (load(a.path()), load(b.path()));
     assert_eq!(ta.len(), 4 * 6 + 2 * 2 * 6);
     assert_eq!(ta, tb);
+}
+
+/// A service run's progress record, for checkpoint tests.
+fn progress(updates: u64, env_steps: u64) -> Progress {
+    Progress {
+        format_version: 1,
+        config: RunConfig::default(),
+        env_steps,
+        updates,
+        policy_version: updates,
+        next_eval: 5000,
+        last_eval_at: None,
+        last_eval: None,
+        best: None,
+        csv_rows: 0,
+        wall_s: 1.5,
+        malformed: 0,
+        train_returns: vec![3.0],
+        finished: false,
+    }
+}
+
+#[test]
+fn a_learner_and_replay_checkpoint_round_trip_makes_bit_identical_next_updates() {
+    // The replay goes on receiving after the checkpoint, as a resumed run's does: both copies get
+    // the same new transitions, and must sample the same minibatches from them.
+    let mut replay = random_replay(700, 5, 2, 4).unwrap();
+    let cfg = LearnerConfig { replay_capacity: 700, ..small_config(Variant::Cemd4, 8) };
+    let mut straight = Learner::new(&cfg, 5, 2).unwrap();
+    for _ in 0..25 {
+        straight.update(&replay).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    resume::save(dir.path(), &straight, &replay, &progress(25, 700)).unwrap();
+    let restored = resume::load(dir.path(), 5, 2, 700).unwrap();
+    assert_eq!(restored.progress, progress(25, 700));
+    let (mut resumed, mut resumed_replay) = (restored.learner, restored.replay);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for i in 0..300u32 {
+        let obs: Vec<f32> = (0..5).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let t = Transition {
+            actor: 9,
+            episode: 1,
+            step: i,
+            obs: &obs,
+            action: &[0.5, -0.5],
+            next_obs: &obs,
+            r_g: 1.0,
+            r_ub: 2.0,
+            env_reward: 0.0,
+            terminal: false,
+        };
+        replay.push(t).unwrap();
+        resumed_replay.push(t).unwrap();
+        if i % 10 == 0 {
+            straight.update(&replay).unwrap();
+            resumed.update(&resumed_replay).unwrap();
+        }
+    }
+    for _ in 0..20 {
+        straight.update(&replay).unwrap();
+        resumed.update(&resumed_replay).unwrap();
+    }
+    assert_eq!(straight.export_policy(1).unwrap(), resumed.export_policy(1).unwrap());
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    straight.save_checkpoint(a.path()).unwrap();
+    resumed.save_checkpoint(b.path()).unwrap();
+    let bytes = |d: &std::path::Path| std::fs::read(d.join("networks.safetensors")).unwrap();
+    assert_eq!(bytes(a.path()), bytes(b.path()), "critics, targets and Adam moments differ");
+}
+
+#[test]
+fn a_kill_between_the_renames_resumes_from_the_previous_checkpoint_and_corruption_is_refused() {
+    let replay = random_replay(200, 3, 1, 4).unwrap();
+    let cfg = LearnerConfig { replay_capacity: 200, ..small_config(Variant::Cemd1, 2) };
+    let mut learner = Learner::new(&cfg, 3, 1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    assert_eq!(resume::state(dir.path()).unwrap(), RunState::Fresh);
+    learner.update(&replay).unwrap();
+    resume::save(dir.path(), &learner, &replay, &progress(1, 200)).unwrap();
+    learner.update(&replay).unwrap();
+    resume::save(dir.path(), &learner, &replay, &progress(2, 200)).unwrap();
+    // A kill after the first rename of the next save: only `checkpoint.previous` is left.
+    std::fs::rename(dir.path().join("checkpoint"), dir.path().join("checkpoint.previous")).unwrap();
+    std::fs::create_dir(dir.path().join("checkpoint.partial")).unwrap();
+    let restored = resume::load(dir.path(), 3, 1, 200).unwrap();
+    assert_eq!((restored.learner.num_updates(), restored.progress.updates), (2, 2));
+    assert!(matches!(resume::state(dir.path()).unwrap(), RunState::Interrupted(_)));
+    // A flipped byte in the replay: refused, naming the file.
+    let replay_file = dir.path().join("checkpoint.previous/replay.safetensors");
+    let mut bytes = std::fs::read(&replay_file).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(&replay_file, bytes).unwrap();
+    let err = resume::load(dir.path(), 3, 1, 200).err().unwrap().to_string();
+    assert!(err.contains("replay.safetensors") && err.contains("corrupt"), "{err}");
+    // Another replay size than the checkpoint's is refused too (after a clean save).
+    resume::save(dir.path(), &learner, &replay, &progress(2, 200)).unwrap();
+    let err = format!("{:#}", resume::load(dir.path(), 3, 1, 300).err().unwrap());
+    assert!(err.contains("capacity 200"), "{err}");
+}
+
+#[test]
+fn a_resume_under_other_settings_is_refused_naming_each_difference() {
+    let saved = RunConfig::default();
+    let mut now = saved.clone();
+    now.service.total_env_steps *= 2;
+    now.service.resume = true;
+    resume::check_same_settings(&saved, &now).unwrap();
+    now.learner.gamma = 0.9;
+    now.service.eval_every = 7;
+    let err = resume::check_same_settings(&saved, &now).unwrap_err().to_string();
+    assert!(err.contains("learner.gamma: checkpoint 0.99"), "{err}");
+    assert!(!err.contains("total_env_steps"), "{err}");
+    assert!(err.contains("service.eval_every: checkpoint 5000, now 7"), "{err}");
 }
 
 #[test]

@@ -6,9 +6,11 @@
 //! - [`demos`]: the demonstrations file format (NPZ).
 //! - [`policy`]: the policy network's shape, its safetensors encoding and its forward pass.
 //! - [`config_file`]: reading component config files (TOML).
+//! - [`durable`]: files written atomically and durably (checkpoints, results).
 
 pub mod config_file;
 pub mod demos;
+pub mod durable;
 pub mod keys;
 pub mod messages;
 pub mod policy;

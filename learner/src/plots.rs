@@ -11,12 +11,62 @@ use crate::run_dir::Row;
 /// DejaVu Sans (see assets/DejaVuSans-LICENSE.txt), embedded so plots need no system fonts.
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
-fn register_font() {
+/// Registers the embedded DejaVu Sans as plotters' "sans-serif" (once per process). Every plot
+/// here calls it; other crates drawing with plotters call it before their first text.
+pub fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // Registration fails only for bytes that are not a font; these are a known-good TTF.
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
     });
+}
+
+/// An env-steps tick label: `0`, `500`, `2.5k`, `50k`, `150k`, `1.5M`, `2B` (at most two decimals,
+/// trailing zeros dropped), never `50000.0`.
+pub fn format_steps(x: f64) -> String {
+    if !x.is_finite() {
+        return format!("{x}");
+    }
+    const UNITS: [(f64, &str); 4] = [(1.0, ""), (1e3, "k"), (1e6, "M"), (1e9, "B")];
+    let round2 = |v: f64| (v * 100.0).round() / 100.0;
+    // The largest unit not above |x|, one up where the mantissa rounds to 1000 (`1M`, not `1000k`).
+    let mut u = UNITS.iter().rposition(|unit| x.abs() >= unit.0).unwrap_or(0);
+    if u + 1 < UNITS.len() && round2(x.abs() / UNITS[u].0) >= 1000.0 {
+        u += 1;
+    }
+    let pick = UNITS[u];
+    let v = round2(x / pick.0);
+    let mut s = format!("{v:.2}");
+    while s.ends_with('0') {
+        s.pop();
+    }
+    if s.ends_with('.') {
+        s.pop();
+    }
+    if s == "-0" {
+        s = "0".into();
+    }
+    format!("{s}{}", pick.1)
+}
+
+/// A value tick label on an axis spanning `span`: about three significant digits of the span,
+/// trailing zeros dropped (`1000`, `0.25`, `-0.4`), never `1000.0`.
+pub fn format_value(y: f64, span: f64) -> String {
+    let decimals =
+        if span > 0.0 && span.is_finite() { (2 - span.log10().floor() as i64).clamp(0, 6) } else { 3 };
+    let mut s = format!("{y:.*}", decimals as usize);
+    if s.contains('.') {
+        while s.ends_with('0') {
+            s.pop();
+        }
+        if s.ends_with('.') {
+            s.pop();
+        }
+    }
+    if s == "-0" {
+        s = "0".into();
+    }
+    s
 }
 
 type Series = Vec<(f64, f64)>;
@@ -41,14 +91,25 @@ fn panel<DB: DrawingBackend>(
         (y_min, y_max) = (0.0, 1.0);
     }
     let pad = ((y_max - y_min) * 0.05).max(1e-6);
+    let span = y_max - y_min + 2.0 * pad;
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 20))
         .margin(10)
+        .margin_right(24)
         .x_label_area_size(35)
         .y_label_area_size(55)
         .build_cartesian_2d(0.0..x_max, (y_min - pad)..(y_max + pad))
         .map_err(|e| e.to_string())?;
-    chart.configure_mesh().x_desc("env steps").draw().map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_labels(5)
+        .x_label_formatter(&|x| format_steps(*x))
+        .y_label_formatter(&|y| format_value(*y, span))
+        .label_style(("sans-serif", 14))
+        .x_desc("env steps")
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(|e| e.to_string())?;
     chart
         .draw_series(LineSeries::new(data.iter().copied(), color.stroke_width(2)))
         .map_err(|e| e.to_string())?;
@@ -103,17 +164,24 @@ pub fn compare_returns(
         let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
         let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
         let pad = ((hi - lo) * 0.05).max(1e-6);
+        let span = hi - lo + 2.0 * pad;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 22))
             .margin(12)
+            .margin_right(24)
             .x_label_area_size(35)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
+            .x_labels(7)
+            .x_label_formatter(&|x| format_steps(*x))
+            .y_label_formatter(&|y| format_value(*y, span))
+            .label_style(("sans-serif", 15))
             .x_desc("env steps")
             .y_desc("evaluation return")
+            .axis_desc_style(("sans-serif", 17))
             .draw()
             .map_err(|e| e.to_string())?;
         let palette = [BLUE, RED, RGBColor(0, 128, 0), MAGENTA];
@@ -136,6 +204,7 @@ pub fn compare_returns(
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
+            .label_font(("sans-serif", 15))
             .position(SeriesLabelPosition::LowerRight)
             .draw()
             .map_err(|e| e.to_string())?;
@@ -166,4 +235,80 @@ pub fn read_csv_series(path: &Path, column: &str) -> Result<Vec<(f64, f64)>, Str
             Some((cells.get(xi)?.parse().ok()?, cells.get(yi)?.parse().ok()?))
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn format_steps_reads_like_a_person_writes_steps() {
+        let cases = [
+            (0.0, "0"),
+            (-0.0, "0"),
+            (500.0, "500"),
+            (999.0, "999"),
+            (1000.0, "1k"),
+            (2500.0, "2.5k"),
+            (50_000.0, "50k"),
+            (100_000.0, "100k"),
+            (150_000.0, "150k"),
+            (200_000.0, "200k"),
+            (999_999.0, "1M"),
+            (1_000_000.0, "1M"),
+            (1_500_000.0, "1.5M"),
+            (1_250_000.0, "1.25M"),
+            (2e9, "2B"),
+            (12.5, "12.5"),
+            (-50_000.0, "-50k"),
+        ];
+        for (x, want) in cases {
+            assert_eq!(format_steps(x), want, "format_steps({x})");
+        }
+    }
+
+    #[test]
+    fn format_value_drops_float_noise() {
+        assert_eq!(format_value(1000.0, 1100.0), "1000");
+        assert_eq!(format_value(0.25, 0.5), "0.25");
+        assert_eq!(format_value(-0.4, 0.6), "-0.4");
+        assert_eq!(format_value(-0.0001, 0.5), "0");
+        assert_eq!(format_value(2.5, 0.0), "2.5");
+    }
+
+    fn rows() -> Vec<Row> {
+        (0..=40)
+            .map(|i| {
+                let mut r = Row::default();
+                let x = i as f64 * 5000.0;
+                r.set("env_steps", x).set("eval_return", 1000.0 * (1.0 - (-x / 50_000.0).exp()));
+                r.set("eval_emd", 10.0 * (-x / 60_000.0).exp()).set("bc_error", 0.5 * (-x / 80_000.0).exp());
+                r
+            })
+            .collect()
+    }
+
+    #[test]
+    fn learning_curves_and_comparison_write_png_and_svg() {
+        let dir = tempfile::tempdir().unwrap();
+        let stem = dir.path().join("learning_curves");
+        learning_curves(&rows(), "cemd4 on hopper", &stem).unwrap();
+        let curves = vec![Curve { label: "agent".into(), points: series(&rows(), "eval_return") }];
+        let cmp = dir.path().join("compare");
+        compare_returns(&curves, Some(("expert", 1000.0)), "quickstart", &cmp).unwrap();
+        for f in ["learning_curves.png", "learning_curves.svg", "compare.png", "compare.svg"] {
+            let len = std::fs::metadata(dir.path().join(f)).unwrap().len();
+            assert!(len > 1000, "{f} is {len} bytes");
+        }
+        // Step ticks are formatted, not floats.
+        let svg = std::fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap();
+        let ticks: Vec<&str> = svg.lines().map(str::trim).filter(|l| l.ends_with('k')).collect();
+        assert!(ticks.contains(&"100k"), "no formatted step ticks in the svg: {ticks:?}");
+        assert!(!svg.contains("50000.0"), "float step ticks in the svg");
+        if let Ok(keep) = std::env::var("CEMD_KEEP_PLOTS") {
+            for f in ["learning_curves.png", "compare.png"] {
+                std::fs::copy(dir.path().join(f), std::path::Path::new(&keep).join(f)).unwrap();
+            }
+        }
+    }
 }

@@ -1,0 +1,422 @@
+//! The report's figures: learning curves per task, Figure 2 (`r_g - r_gUB` of cemd1) and Figure 3
+//! (return and BC error, cemd1 against cemd4). Each curve is the mean over seeds with a min-max
+//! band, drawn with plotters as PNG and SVG.
+
+use std::path::Path;
+
+use cemd_learner::plots::{format_steps, format_value, register_font};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::stats::mean;
+use super::{ReportError, Results};
+
+/// A written figure: `<stem>.png` and `<stem>.svg` in the output directory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    pub stem: String,
+    pub title: String,
+    pub caption: String,
+}
+
+/// Seeds' curves on a common grid: the mean and the min-max band.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Aggregate {
+    pub xs: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub lo: Vec<f64>,
+    pub hi: Vec<f64>,
+    /// How many seeds each point averages (all of them: the grid is their common range).
+    pub seeds: usize,
+}
+
+fn clean(series: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut s: Vec<(f64, f64)> =
+        series.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()).collect();
+    s.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // A repeated env-steps value keeps its last row.
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(s.len());
+    for p in s {
+        match out.last_mut() {
+            Some(last) if last.0 == p.0 => *last = p,
+            _ => out.push(p),
+        }
+    }
+    out
+}
+
+fn interpolate(s: &[(f64, f64)], x: f64) -> f64 {
+    let i = s.partition_point(|p| p.0 < x);
+    match (i.checked_sub(1).map(|j| s[j]), s.get(i)) {
+        (_, Some(b)) if b.0 == x => b.1,
+        (Some(a), Some(b)) => a.1 + (b.1 - a.1) * (x - a.0) / (b.0 - a.0),
+        (Some(a), None) => a.1,
+        (None, Some(b)) => b.1,
+        (None, None) => f64::NAN,
+    }
+}
+
+/// Mean and min-max over seeds at every env-steps value any seed has within the range all seeds
+/// cover (a seed without a row there is interpolated linearly). `None` for no points or no common
+/// range.
+pub fn aggregate(series: &[&[(f64, f64)]]) -> Option<Aggregate> {
+    let series: Vec<Vec<(f64, f64)>> = series.iter().map(|s| clean(s)).filter(|s| !s.is_empty()).collect();
+    let start = series.iter().map(|s| s[0].0).reduce(f64::max)?;
+    let end = series.iter().map(|s| s[s.len() - 1].0).reduce(f64::min)?;
+    if start > end {
+        return None;
+    }
+    let mut xs: Vec<f64> =
+        series.iter().flat_map(|s| s.iter().map(|p| p.0)).filter(|x| (start..=end).contains(x)).collect();
+    xs.sort_by(f64::total_cmp);
+    xs.dedup();
+    let mut agg =
+        Aggregate { xs: Vec::new(), mean: Vec::new(), lo: Vec::new(), hi: Vec::new(), seeds: series.len() };
+    for x in xs {
+        let ys: Vec<f64> = series.iter().map(|s| interpolate(s, x)).collect();
+        agg.mean.push(mean(&ys)?);
+        agg.lo.push(ys.iter().copied().fold(f64::INFINITY, f64::min));
+        agg.hi.push(ys.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        agg.xs.push(x);
+    }
+    Some(agg)
+}
+
+/// A method's colour, the same in every figure (cemd1 red and cemd4 blue as in the paper's Fig. 3).
+pub fn method_color(method: &str, methods: &[String]) -> RGBColor {
+    const OTHERS: [RGBColor; 8] = [
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+        RGBColor(0, 0, 0),
+        RGBColor(255, 187, 120),
+    ];
+    match method {
+        "cemd1" => RGBColor(214, 39, 40),
+        "cemd2" => RGBColor(255, 127, 14),
+        "cemd3" => RGBColor(44, 160, 44),
+        "cemd4" => RGBColor(31, 119, 180),
+        other => {
+            let i = methods
+                .iter()
+                .filter(|m| !super::tables::CEMD_VARIANTS.contains(&m.as_str()))
+                .position(|m| m == other);
+            OTHERS[i.unwrap_or(0) % OTHERS.len()]
+        }
+    }
+}
+
+struct Line {
+    label: String,
+    color: RGBColor,
+    agg: Aggregate,
+}
+
+#[derive(Clone, Copy)]
+enum Corner {
+    UpperRight,
+    LowerRight,
+}
+
+struct Panel {
+    title: String,
+    y_desc: String,
+    lines: Vec<Line>,
+    /// A dashed horizontal reference line.
+    reference: Option<(String, f64)>,
+    legend: Corner,
+}
+
+fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let x_max = panel.lines.iter().flat_map(|l| l.agg.xs.iter().copied()).fold(1.0, f64::max);
+    let ys = panel.lines.iter().flat_map(|l| l.agg.lo.iter().chain(&l.agg.hi).copied());
+    let (lo, hi) = ys
+        .chain(panel.reference.as_ref().map(|r| r.1))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let pad = ((hi - lo) * 0.06).max(1e-6 * hi.abs().max(1.0));
+    let (y0, y1) = (lo - pad, hi + pad);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&panel.title, ("sans-serif", 21))
+        .margin(14)
+        .x_label_area_size(52)
+        .y_label_area_size(78)
+        .build_cartesian_2d(0.0..x_max * 1.02, y0..y1)
+        .map_err(err)?;
+    let y_fmt = |y: &f64| format_value(*y, y1 - y0);
+    chart
+        .configure_mesh()
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&|x| format_steps(*x))
+        .y_label_formatter(&y_fmt)
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .x_desc("env steps")
+        .y_desc(panel.y_desc.as_str())
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205))
+        .draw()
+        .map_err(err)?;
+    for l in &panel.lines {
+        let band: Vec<(f64, f64)> = l
+            .agg
+            .xs
+            .iter()
+            .copied()
+            .zip(l.agg.hi.iter().copied())
+            .chain(l.agg.xs.iter().copied().zip(l.agg.lo.iter().copied()).rev())
+            .collect();
+        chart.draw_series(std::iter::once(Polygon::new(band, l.color.mix(0.18).filled()))).map_err(err)?;
+    }
+    for l in &panel.lines {
+        let color = l.color;
+        let points: Vec<(f64, f64)> = l.agg.xs.iter().copied().zip(l.agg.mean.iter().copied()).collect();
+        let series = if points.len() == 1 {
+            chart.draw_series(points.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(err)?
+        } else {
+            chart.draw_series(LineSeries::new(points, color.stroke_width(3))).map_err(err)?
+        };
+        series.label(l.label.clone()).legend(move |(x, y)| {
+            EmptyElement::at((x, y))
+                + Rectangle::new([(0, -7), (26, 7)], color.mix(0.18).filled())
+                + PathElement::new(vec![(0, 0), (26, 0)], color.stroke_width(3))
+        });
+    }
+    if let Some((label, level)) = &panel.reference {
+        let style = BLACK.mix(0.75).stroke_width(2);
+        chart
+            .draw_series(DashedLineSeries::new(vec![(0.0, *level), (x_max * 1.02, *level)], 10, 6, style))
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], style));
+    }
+    let position = match panel.legend {
+        Corner::UpperRight => SeriesLabelPosition::UpperRight,
+        Corner::LowerRight => SeriesLabelPosition::LowerRight,
+    };
+    chart
+        .configure_series_labels()
+        .position(position)
+        .margin(12)
+        .legend_area_size(34)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.88))
+        .border_style(BLACK.mix(0.5))
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
+fn draw_all<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    title: &str,
+    panels: &[Panel],
+    cols: usize,
+) -> Result<(), String> {
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let root = root.titled(title, ("sans-serif", 24)).map_err(|e| e.to_string())?;
+    let rows = panels.len().div_ceil(cols);
+    let areas = root.split_evenly((rows, cols));
+    for (area, panel) in areas.iter().zip(panels) {
+        draw_panel(area, panel)?;
+    }
+    root.present().map_err(|e| e.to_string())
+}
+
+/// Writes `<out>/<stem>.png` and `.svg`: the panels in a grid of `cols` columns.
+fn write_figure(
+    out: &Path,
+    stem: &str,
+    title: &str,
+    panels: &[Panel],
+    cols: usize,
+) -> Result<(), ReportError> {
+    register_font();
+    let cols = cols.min(panels.len()).max(1);
+    let rows = panels.len().div_ceil(cols) as u32;
+    // A lone panel gets more room (its legend lists every method).
+    let (w, h) = if panels.len() == 1 { (960, 600) } else { (760, 500) };
+    let size = (cols as u32 * w, rows * h + 40);
+    let png = out.join(format!("{stem}.png"));
+    let fail = |path: &Path| {
+        let path = path.to_path_buf();
+        move |reason| ReportError::Figure { path, reason }
+    };
+    draw_all(BitMapBackend::new(&png, size).into_drawing_area(), title, panels, cols).map_err(fail(&png))?;
+    let svg = out.join(format!("{stem}.svg"));
+    draw_all(SVGBackend::new(&svg, size).into_drawing_area(), title, panels, cols).map_err(fail(&svg))
+}
+
+/// A file-name-safe form of a task name (`mjcf:robots/arm.xml` -> `mjcf_robots_arm.xml`).
+pub fn slug(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || "-_.".contains(c) { c } else { '_' }).collect()
+}
+
+/// The aggregate of `column` over the finished runs of (task, method).
+fn cell_curve(results: &Results, task: &str, method: &str, column: &str) -> Option<Aggregate> {
+    let series: Vec<&[(f64, f64)]> = results
+        .finished()
+        .filter(|(_, s)| s.task == task && s.method == method)
+        .map(|(r, _)| r.series(column))
+        .collect();
+    aggregate(&series)
+}
+
+fn line(results: &Results, methods: &[String], task: &str, method: &str, column: &str) -> Option<Line> {
+    let agg = cell_curve(results, task, method, column)?;
+    let seeds = if agg.seeds == 1 { "1 seed".to_string() } else { format!("{} seeds", agg.seeds) };
+    Some(Line { label: format!("{method} ({seeds})"), color: method_color(method, methods), agg })
+}
+
+/// The mean `expert_return` of a task's finished runs, whatever its sign (a reference line).
+fn expert_line(results: &Results, task: &str) -> Option<(String, f64)> {
+    let xs: Vec<f64> =
+        results.finished().filter(|(_, s)| s.task == task).filter_map(|(_, s)| s.expert_return).collect();
+    mean(&xs).filter(|v| v.is_finite()).map(|v| ("expert (demonstrations)".to_string(), v))
+}
+
+const BAND: &str = "mean over seeds, band = min-max over seeds";
+
+/// Draws every figure into `out` and says what each shows.
+pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportError> {
+    let tasks = results.tasks();
+    let methods = results.methods();
+    let mut figures = Vec::new();
+
+    // Learning curves: every method, one file per task.
+    for task in &tasks {
+        let lines: Vec<Line> =
+            methods.iter().filter_map(|m| line(results, &methods, task, m, "eval_return")).collect();
+        if lines.is_empty() {
+            continue;
+        }
+        let panel = Panel {
+            title: format!("{task}: evaluation return"),
+            y_desc: "return".into(),
+            lines,
+            reference: expert_line(results, task),
+            legend: Corner::LowerRight,
+        };
+        let stem = format!("curves_{}", slug(task));
+        write_figure(out, &stem, &format!("Learning curves on {task}; {BAND}"), &[panel], 1)?;
+        figures.push(Figure {
+            stem,
+            title: format!("Learning curves: {task}"),
+            caption: format!(
+                "Evaluation return (`eval_return`) of every method against env steps on {task}; {BAND}. \
+                 Dashed: the demonstrations' mean return."
+            ),
+        });
+    }
+
+    // Figure 2: r_g - r_gUB of cemd1, one panel per task.
+    let panels: Vec<Panel> = tasks
+        .iter()
+        .filter_map(|task| {
+            Some(Panel {
+                title: task.clone(),
+                y_desc: "r_g − r_gUB (mean per step)".into(),
+                lines: vec![line(results, &methods, task, "cemd1", "eval_rg_minus_rub")?],
+                reference: Some(("0 (bound is tight)".into(), 0.0)),
+                legend: Corner::LowerRight,
+            })
+        })
+        .collect();
+    if !panels.is_empty() {
+        let stem = "fig2_rg_minus_rub".to_string();
+        write_figure(
+            out,
+            &stem,
+            &format!("Figure 2: r_g − r_gUB during training, cemd1; {BAND}"),
+            &panels,
+            2,
+        )?;
+        figures.push(Figure {
+            stem,
+            title: "Figure 2: greedy EMD reward minus its upper bound (cemd1)".into(),
+            caption: format!(
+                "`eval_rg_minus_rub`: the mean per-step difference between the greedy EMD reward r_g and \
+                 its upper-bound reward r_gUB over the evaluation episodes of cemd1, against env steps, \
+                 one panel per task; {BAND}. Negative: r_gUB is an upper bound."
+            ),
+        });
+    }
+
+    // Figure 3: return and BC error, cemd1 (unbounded) against cemd4 (bounded), a row per task.
+    let mut panels = Vec::new();
+    let pair = ["cemd1", "cemd4"];
+    for task in &tasks {
+        let lines = |col: &str| -> Vec<Line> {
+            pair.iter().filter_map(|m| line(results, &methods, task, m, col)).collect()
+        };
+        let (returns, bc) = (lines("eval_return"), lines("bc_error"));
+        if returns.is_empty() && bc.is_empty() {
+            continue;
+        }
+        panels.push(Panel {
+            title: format!("{task}: evaluation return"),
+            y_desc: "return".into(),
+            lines: returns,
+            reference: None,
+            legend: Corner::LowerRight,
+        });
+        panels.push(Panel {
+            title: format!("{task}: BC error"),
+            y_desc: "BC error (action MSE)".into(),
+            lines: bc,
+            reference: None,
+            legend: Corner::UpperRight,
+        });
+    }
+    if !panels.is_empty() {
+        let stem = "fig3_cemd1_vs_cemd4".to_string();
+        write_figure(
+            out,
+            &stem,
+            &format!("Figure 3: cemd1 (unbounded) vs cemd4 (bounded); {BAND}"),
+            &panels,
+            2,
+        )?;
+        figures.push(Figure {
+            stem,
+            title: "Figure 3: cemd1 against cemd4, return and BC error".into(),
+            caption: format!(
+                "Left: evaluation return; right: BC error (mean squared error between the policy's \
+                 actions and the demonstrated ones on the demonstrations' states), against env steps, \
+                 cemd1 (red, greedy EMD loss only) and cemd4 (blue, with the upper- and lower-bound \
+                 losses), a row per task; {BAND}."
+            ),
+        });
+    }
+    Ok(figures)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aggregate_takes_mean_and_min_max_over_the_common_range() {
+        let a = [(0.0, 0.0), (10.0, 10.0), (20.0, 20.0), (30.0, 99.0)];
+        let b = [(0.0, 2.0), (5.0, 4.0), (20.0, 10.0)];
+        let agg = aggregate(&[&a, &b]).unwrap();
+        assert_eq!(agg.seeds, 2);
+        assert_eq!(agg.xs, [0.0, 5.0, 10.0, 20.0]);
+        // b at 10 interpolates 4 + (10 - 4) * 5 / 15 = 6; a at 5 interpolates 5.
+        assert_eq!(agg.mean, [1.0, 4.5, 8.0, 15.0]);
+        assert_eq!(agg.lo, [0.0, 4.0, 6.0, 10.0]);
+        assert_eq!(agg.hi, [2.0, 5.0, 10.0, 20.0]);
+        assert_eq!(aggregate(&[&[], &[]]), None);
+        assert_eq!(aggregate(&[&[(0.0, 1.0)], &[(5.0, 1.0)]]), None);
+    }
+
+    #[test]
+    fn slugs_are_file_names() {
+        assert_eq!(slug("mjcf:robots/arm.xml"), "mjcf_robots_arm.xml");
+    }
+}

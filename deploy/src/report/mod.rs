@@ -1,0 +1,330 @@
+//! `cemd report DIR`: the tables and figures of a sweep's results.
+//!
+//! Reads the results directory that `cemd sweep` writes,
+//!
+//! ```text
+//! DIR/<task>/<method>/seed<k>/summary.json   one finished run (a run dir without it is unfinished)
+//! DIR/<task>/<method>/seed<k>/metrics.csv    its evaluation rows (read by header name)
+//! ```
+//!
+//! and writes `OUT/REPORT.md` (Table 1: final return, raw and normalised by the expert's return;
+//! Table 2: true EMD; Welch's t-test of every method against cemd1; runs per cell; unfinished
+//! runs) with PNG and SVG figures beside it (learning curves per task, Figure 2: `r_g - r_gUB` of
+//! cemd1, Figure 3: return and BC error of cemd1 against cemd4). Tables and figures use finished
+//! runs only.
+
+pub mod figures;
+pub mod stats;
+pub mod tables;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+pub use stats::{welch_t_test, WelchResult};
+pub use tables::{Cell, Metric, Table};
+
+/// `cemd report DIR`: tables and figures of a sweep's results directory.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReportArgs {
+    /// The sweep's results directory (DIR/<task>/<method>/seed<k>/summary.json).
+    pub dir: PathBuf,
+    /// Where REPORT.md and the figures go (default: DIR).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Also print every table cell as a JSON array on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What `report` refuses.
+#[derive(Debug)]
+pub enum ReportError {
+    /// DIR holds no `<task>/<method>/seed<k>/` run directory.
+    NoRuns {
+        dir: PathBuf,
+    },
+    /// A `summary.json` that does not parse, lacks a required key or has one of the wrong type.
+    Summary {
+        path: PathBuf,
+        reason: String,
+    },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// A figure that plotters could not draw.
+    Figure {
+        path: PathBuf,
+        reason: String,
+    },
+}
+
+impl fmt::Display for ReportError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ReportError::NoRuns { dir } => write!(
+                f,
+                "{}: no runs (expected <task>/<method>/seed<k>/ directories, as `cemd sweep` writes)",
+                dir.display()
+            ),
+            ReportError::Summary { path, reason } => write!(f, "{}: {reason}", path.display()),
+            ReportError::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            ReportError::Figure { path, reason } => write!(f, "{}: drawing failed: {reason}", path.display()),
+        }
+    }
+}
+
+impl std::error::Error for ReportError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            ReportError::Io { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
+    move |source| ReportError::Io { path: path.to_path_buf(), source }
+}
+
+/// The keys of `summary.json` that report reads (all required; the numbers may be null).
+pub const SUMMARY_KEYS: &[&str] = &[
+    "task",
+    "method",
+    "seed",
+    "env_steps",
+    "final_return",
+    "final_return_std",
+    "final_episodes",
+    "final_emd",
+    "expert_return",
+];
+
+/// A finished run's `summary.json` (the keys report reads).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    pub task: String,
+    pub method: String,
+    pub seed: i64,
+    pub env_steps: Option<u64>,
+    /// Mean return of the final policy over the final evaluation's episodes.
+    pub final_return: Option<f64>,
+    pub final_return_std: Option<f64>,
+    pub final_episodes: Option<u64>,
+    /// Mean true EMD of the final policy against the demonstrations.
+    pub final_emd: Option<f64>,
+    /// The demonstrations' mean return.
+    pub expert_return: Option<f64>,
+}
+
+impl Summary {
+    /// Parses `summary.json` text; `path` names the file in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ReportError> {
+        let bad = |reason: String| ReportError::Summary { path: path.to_path_buf(), reason };
+        let v: Value = serde_json::from_str(text).map_err(|e| bad(format!("not valid JSON: {e}")))?;
+        let obj = v.as_object().ok_or_else(|| bad("not a JSON object".into()))?;
+        let missing: Vec<&str> = SUMMARY_KEYS.iter().copied().filter(|k| !obj.contains_key(*k)).collect();
+        if !missing.is_empty() {
+            return Err(bad(format!("lacks required key(s) {}", missing.join(", "))));
+        }
+        let string = |k: &str| {
+            obj[k]
+                .as_str()
+                .map(str::to_owned)
+                .ok_or_else(|| bad(format!("`{k}` must be a string, got {}", obj[k])))
+        };
+        let number = |k: &str| match &obj[k] {
+            Value::Null => Ok(None),
+            Value::Number(n) => Ok(n.as_f64()),
+            other => Err(bad(format!("`{k}` must be a number or null, got {other}"))),
+        };
+        let count = |k: &str| match &obj[k] {
+            Value::Null => Ok(None),
+            Value::Number(n) if n.as_u64().is_some() => Ok(n.as_u64()),
+            other => Err(bad(format!("`{k}` must be a non-negative integer or null, got {other}"))),
+        };
+        let seed = obj["seed"]
+            .as_i64()
+            .ok_or_else(|| bad(format!("`seed` must be an integer, got {}", obj["seed"])))?;
+        Ok(Summary {
+            task: string("task")?,
+            method: string("method")?,
+            seed,
+            env_steps: count("env_steps")?,
+            final_return: number("final_return")?,
+            final_return_std: number("final_return_std")?,
+            final_episodes: count("final_episodes")?,
+            final_emd: number("final_emd")?,
+            expert_return: number("expert_return")?,
+        })
+    }
+}
+
+/// `(env_steps, value)` points of one metrics.csv column, in file order, absent cells skipped.
+pub type Series = Vec<(f64, f64)>;
+
+/// One `<task>/<method>/seed<k>/` directory.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// From the summary when finished, else from the directory names.
+    pub task: String,
+    pub method: String,
+    pub seed: Option<i64>,
+    pub dir: PathBuf,
+    pub summary: Option<Summary>,
+    /// Columns of metrics.csv by header name (empty if the file is absent).
+    pub metrics: BTreeMap<String, Series>,
+}
+
+impl Run {
+    pub fn series(&self, column: &str) -> &[(f64, f64)] {
+        self.metrics.get(column).map(Vec::as_slice).unwrap_or(&[])
+    }
+}
+
+/// Everything under DIR.
+#[derive(Debug, Clone)]
+pub struct Results {
+    pub dir: PathBuf,
+    /// Sorted by task, method, seed.
+    pub runs: Vec<Run>,
+}
+
+impl Results {
+    pub fn finished(&self) -> impl Iterator<Item = (&Run, &Summary)> {
+        self.runs.iter().filter_map(|r| Some((r, r.summary.as_ref()?)))
+    }
+
+    pub fn unfinished(&self) -> impl Iterator<Item = &Run> {
+        self.runs.iter().filter(|r| r.summary.is_none())
+    }
+
+    /// Every task, sorted.
+    pub fn tasks(&self) -> Vec<String> {
+        self.runs.iter().map(|r| r.task.clone()).collect::<BTreeSet<_>>().into_iter().collect()
+    }
+
+    /// Every method: cemd1..cemd4 first, then the others alphabetically.
+    pub fn methods(&self) -> Vec<String> {
+        tables::order_methods(self.runs.iter().map(|r| r.method.as_str()))
+    }
+}
+
+/// Parses metrics.csv text: every column by header name, `(env_steps, value)` for the rows where
+/// both cells are finite numbers. Extra columns are kept, missing ones are simply absent.
+pub fn parse_metrics(text: &str) -> BTreeMap<String, Series> {
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else { return BTreeMap::new() };
+    let header: Vec<&str> = header.split(',').map(str::trim).collect();
+    let Some(xi) = header.iter().position(|h| *h == "env_steps") else { return BTreeMap::new() };
+    let mut out: BTreeMap<String, Series> = BTreeMap::new();
+    for line in lines {
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |i: usize| cells.get(i).and_then(|c| c.parse::<f64>().ok()).filter(|v| v.is_finite());
+        let Some(x) = num(xi) else { continue };
+        for (i, name) in header.iter().enumerate() {
+            if i != xi {
+                if let Some(y) = num(i) {
+                    out.entry((*name).to_owned()).or_default().push((x, y));
+                }
+            }
+        }
+    }
+    out
+}
+
+fn subdirs(dir: &Path) -> Result<Vec<PathBuf>, ReportError> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(io_err(dir))? {
+        let path = entry.map_err(io_err(dir))?.path();
+        if path.is_dir() {
+            out.push(path);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Reads every run under `dir`. Refuses a summary.json that does not parse or lacks a key, and a
+/// `dir` with no run directory.
+pub fn collect(dir: &Path) -> Result<Results, ReportError> {
+    if !dir.is_dir() {
+        let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such results directory");
+        return Err(ReportError::Io { path: dir.to_path_buf(), source });
+    }
+    let mut runs = Vec::new();
+    for task_dir in subdirs(dir)? {
+        for method_dir in subdirs(&task_dir)? {
+            for run_dir in subdirs(&method_dir)? {
+                let dir_name = name(&run_dir);
+                let Some(seed) = dir_name.strip_prefix("seed") else { continue };
+                let summary_path = run_dir.join("summary.json");
+                let summary = if summary_path.is_file() {
+                    let text = std::fs::read_to_string(&summary_path).map_err(io_err(&summary_path))?;
+                    Some(Summary::parse(&text, &summary_path)?)
+                } else {
+                    None
+                };
+                let metrics_path = run_dir.join("metrics.csv");
+                let metrics = if metrics_path.is_file() {
+                    parse_metrics(&std::fs::read_to_string(&metrics_path).map_err(io_err(&metrics_path))?)
+                } else {
+                    BTreeMap::new()
+                };
+                let (task, method, seed) = match &summary {
+                    Some(s) => (s.task.clone(), s.method.clone(), Some(s.seed)),
+                    None => (name(&task_dir), name(&method_dir), seed.parse().ok()),
+                };
+                runs.push(Run { task, method, seed, dir: run_dir, summary, metrics });
+            }
+        }
+    }
+    if runs.is_empty() {
+        return Err(ReportError::NoRuns { dir: dir.to_path_buf() });
+    }
+    runs.sort_by(|a, b| (&a.task, &a.method, a.seed, &a.dir).cmp(&(&b.task, &b.method, b.seed, &b.dir)));
+    Ok(Results { dir: dir.to_path_buf(), runs })
+}
+
+/// The three tables (return, normalised return, EMD) of finished runs.
+pub fn build_tables(results: &Results) -> Vec<Table> {
+    [Metric::Return, Metric::NormalizedReturn, Metric::Emd]
+        .into_iter()
+        .map(|m| Table::build(m, results))
+        .collect()
+}
+
+/// Every cell of `tables` as the JSON array `--json` prints.
+pub fn cells_json(tables: &[Table]) -> Value {
+    Value::Array(tables.iter().flat_map(|t| t.cells.iter().map(Cell::to_json)).collect())
+}
+
+/// `cemd report`: writes OUT/REPORT.md and its figures; with `--json` prints every table cell.
+pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
+    let results = collect(&args.dir)?;
+    let out = args.out.clone().unwrap_or_else(|| args.dir.clone());
+    std::fs::create_dir_all(&out).map_err(io_err(&out))?;
+    let tables = build_tables(&results);
+    let figs = figures::write_all(&results, &out)?;
+    let md = tables::render_report(&results, &tables, &figs);
+    let report_path = out.join("REPORT.md");
+    std::fs::write(&report_path, md).map_err(io_err(&report_path))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&cells_json(&tables))?);
+    }
+    eprintln!(
+        "report: {} ({} finished, {} unfinished runs; {} figures)",
+        report_path.display(),
+        results.finished().count(),
+        results.unfinished().count(),
+        figs.len()
+    );
+    Ok(())
+}

@@ -29,11 +29,25 @@ pub enum Command {
     Up(UpArgs),
     /// Train a TD3 expert on the environment's reward, then record demonstrations with its best-evaluated policy.
     Expert(ExpertArgs),
-    /// Demonstrations: record them from a policy.
+    /// Demonstrations: record them from a policy, or inspect a file.
     Demos {
         #[command(subcommand)]
         command: DemosCommand,
     },
+    /// Mean and std of a policy's return, its forward distance and, with demonstrations, the true EMD.
+    Evaluate(crate::evaluate::EvaluateArgs),
+    /// The expert zoo (`experts/<task>/`): check the cards against the shipped files.
+    Experts {
+        #[command(subcommand)]
+        command: crate::zoo::ExpertsCommand,
+    },
+    /// Write an expert directory (policy, demos, card, film strip) from a trained policy.
+    #[command(hide = true)]
+    ExpertCard(crate::zoo::ExpertCardArgs),
+    /// A grid of runs (tasks x methods x seeds) that resumes where it was interrupted.
+    Sweep(crate::sweep::SweepArgs),
+    /// Tables 1 and 2 and the figures of a sweep's results directory (REPORT.md, PNG, SVG).
+    Report(crate::report::ReportArgs),
     /// Expert, 5 demonstrations, CEMD-4 with 2 actors, and a table: the method end to end.
     Quickstart(crate::quickstart::QuickstartArgs),
     /// Rewarded transitions per second through Zenoh and a reward-server process.
@@ -69,6 +83,9 @@ pub struct RunFlags {
     /// Port of the embedded router on 127.0.0.1.
     #[arg(long)]
     pub port: Option<u16>,
+    /// Continue the run in the run directory from its checkpoint (a finished run is left as it is).
+    #[arg(long)]
+    pub resume: bool,
     /// Print the resolved config and exit.
     #[arg(long)]
     pub print_config: bool,
@@ -107,6 +124,9 @@ impl RunFlags {
         if let Some(port) = self.port {
             c.router = format!("tcp/127.0.0.1:{port}");
         }
+        if self.resume {
+            c.resume = true;
+        }
         Ok(c)
     }
 }
@@ -127,6 +147,10 @@ pub struct ExpertArgs {
     /// Where to write them (default: `<run_dir>/demos.npz`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write the expert's zoo directory here (e.g. `experts/hopper`): policy, 5
+    /// demonstrations, card and film strip. Training resumes with `--resume` if interrupted.
+    #[arg(long)]
+    pub zoo: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -143,6 +167,15 @@ pub enum DemosCommand {
         out: PathBuf,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Episodes, lengths, returns, dimensions and per-dimension ranges of a demonstrations file.
+    Inspect {
+        file: PathBuf,
+        /// Refuse the file unless it fits this task (dimensions, action bounds).
+        #[arg(long)]
+        env: Option<String>,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -208,6 +241,20 @@ pub fn main() -> anyhow::Result<()> {
             let policy = summary.selected_policy();
             let report = crate::demos::record(&config.env, policy, args.episodes, config.seed, &out)?;
             println!("expert policy: {}", policy.display());
+            if let Some(zoo) = &args.zoo {
+                let command: Vec<String> = std::env::args().collect();
+                let request = crate::zoo::ExpertDirRequest::new(
+                    &config.env,
+                    policy,
+                    toml::to_string(&UpConfig { resume: false, ..config.clone() })?,
+                    summary.env_steps,
+                    config.seed,
+                    &command.join(" "),
+                    zoo,
+                );
+                let card = crate::zoo::write_expert_dir(&request)?;
+                println!("expert directory: {} ({})", zoo.display(), serde_json::to_string(&card.eval)?);
+            }
             println!(
                 "demonstrations: {} ({} episodes, mean return {:.2})",
                 out.display(),
@@ -225,12 +272,29 @@ pub fn main() -> anyhow::Result<()> {
                 report.mean_return
             );
         }
+        Command::Demos { command: DemosCommand::Inspect { file, env, json } } => {
+            let report = crate::demos::inspect(&file, env.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", crate::demos::inspect_text(&report));
+            }
+        }
+        Command::Evaluate(args) => {
+            crate::evaluate::run(&args)?;
+        }
+        Command::Experts { command } => crate::zoo::run_experts(&command)?,
+        Command::ExpertCard(args) => {
+            crate::zoo::run_expert_card(&args)?;
+        }
         Command::Quickstart(args) => {
             let summary = crate::quickstart::quickstart(&args, &stop)?;
             print!("{}", crate::quickstart::table(&summary));
             println!("summary: {}", args.run_dir.join("summary.json").display());
             println!("plot:    {}", args.run_dir.join("quickstart.png").display());
         }
+        Command::Sweep(args) => crate::sweep::run(&args, &stop)?,
+        Command::Report(args) => crate::report::run(&args)?,
         Command::Component(args) => run_component(&args, stop)?,
         Command::BenchRewards(args) => {
             let dir = std::env::temp_dir().join(format!("cemd-bench-{}", std::process::id()));

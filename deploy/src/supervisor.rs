@@ -48,15 +48,28 @@ impl Supervisor {
     ) -> anyhow::Result<()> {
         let out = File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone()?;
-        let process = Command::new(program)
+        let mut command = Command::new(program);
+        command
             .args(args)
             .env("CEMD_NO_PROGRESS", "1")
             .envs(vars.iter().map(|(k, v)| (*k, v.as_str())))
             .stdin(Stdio::null())
             .stdout(out)
-            .stderr(err)
-            .spawn()
-            .with_context(|| format!("starting {name} ({})", program.display()))?;
+            .stderr(err);
+        // A child must not outlive a launcher killed with SIGKILL (which runs no cleanup): an
+        // orphaned learner would go on writing the run directory that a resumed run then uses.
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::unix::process::CommandExt;
+            // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+            unsafe {
+                command.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                    Ok(())
+                });
+            }
+        }
+        let process = command.spawn().with_context(|| format!("starting {name} ({})", program.display()))?;
         tracing::info!(name, pid = process.id(), log = %log.display(), "started");
         self.children.push(Child { name: name.to_string(), process, log: log.to_path_buf() });
         Ok(())

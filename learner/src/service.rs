@@ -494,7 +494,12 @@ pub fn run(
         let evaluated_here = last_eval_at == Some(intake.env_steps);
         if due || (finished && !evaluated_here) {
             last_eval_at = Some(intake.env_steps);
-            next_eval = (intake.env_steps / service.eval_every + 1) * service.eval_every;
+            // A planned evaluation is logged at its planned env-step count: the policy has made
+            // exactly the updates owed to it, whatever the actors delivered meanwhile (up to the
+            // rate limiter's slack more; `replay_size` shows it), so every run and every resumed
+            // run logs the same x values. The last one is logged where the run ended.
+            let logged_at = if due { next_eval } else { intake.env_steps };
+            next_eval = if due { next_eval + service.eval_every } else { logged_at + service.eval_every };
             let report = evaluate(
                 eval_env.as_mut(),
                 &learner.policy()?,
@@ -507,7 +512,7 @@ pub fn run(
             let (t0, steps0, updates0) = window_start;
             let dt = t0.elapsed().as_secs_f64().max(1e-9);
             let mut row = Row::default();
-            row.set("env_steps", intake.env_steps as f64)
+            row.set("env_steps", logged_at as f64)
                 .set("updates", learner.num_updates() as f64)
                 .set("wall_s", wall_s(&started))
                 .set("updates_per_s", (learner.num_updates() - updates0) as f64 / dt)

@@ -9,6 +9,7 @@ pub mod demos;
 pub mod evaluate;
 pub mod quickstart;
 pub mod report;
+pub mod router;
 pub mod supervisor;
 pub mod sweep;
 pub mod up;

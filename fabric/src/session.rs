@@ -40,9 +40,11 @@ pub struct ZenohArgs {
     /// A Zenoh JSON5 config file (TLS, access control, ...), applied before the flags above.
     #[arg(long = "zenoh-config", value_name = "FILE.json5")]
     pub zenoh_config: Option<PathBuf>,
-    /// Enable multicast scouting (off by default so that nothing leaves the configured endpoints).
-    #[arg(long)]
-    pub multicast_scouting: bool,
+    /// Multicast scouting: `--multicast-scouting` (or `=true`) turns it on, `=false` off. Not
+    /// given, a config file's setting stands; without a file it is off, so that nothing leaves
+    /// the configured endpoints.
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true, default_missing_value = "true")]
+    pub multicast_scouting: Option<bool>,
 }
 
 impl ZenohArgs {
@@ -66,8 +68,8 @@ impl ZenohArgs {
         if let Some(path) = &self.zenoh_config {
             flags.extend(["--zenoh-config".to_string(), path.display().to_string()]);
         }
-        if self.multicast_scouting {
-            flags.push("--multicast-scouting".to_string());
+        if let Some(on) = self.multicast_scouting {
+            flags.push(format!("--multicast-scouting={on}"));
         }
         flags
     }
@@ -112,12 +114,14 @@ impl ZenohArgs {
         if !self.listen.is_empty() {
             set(&mut config, "--listen", "listen/endpoints", json_list(&self.listen))?;
         }
-        set(
-            &mut config,
-            "--multicast-scouting",
-            "scouting/multicast/enabled",
-            self.multicast_scouting.to_string(),
-        )?;
+        let scouting = match (self.multicast_scouting, &self.zenoh_config) {
+            (Some(on), _) => Some(on),
+            (None, None) => Some(false),
+            (None, Some(_)) => None,
+        };
+        if let Some(on) = scouting {
+            set(&mut config, "--multicast-scouting", "scouting/multicast/enabled", on.to_string())?;
+        }
         Ok(config)
     }
 }
@@ -171,5 +175,31 @@ mod tests {
         assert!(bad.to_config().is_err());
         let missing = ZenohArgs { zenoh_config: Some("/nonexistent/z.json5".into()), ..Default::default() };
         assert!(matches!(missing.to_config(), Err(FabricError::ConfigFile { .. })));
+        for on in [Some(true), Some(false), None] {
+            let args = ZenohArgs { multicast_scouting: on, ..Default::default() };
+            let mut argv = vec!["x".to_string()];
+            argv.extend(args.to_flags());
+            assert_eq!(<Cli as clap::Parser>::parse_from(argv).zenoh, args);
+        }
+        let bare = <Cli as clap::Parser>::parse_from(["x", "--multicast-scouting"]);
+        assert_eq!(bare.zenoh.multicast_scouting, Some(true));
+    }
+
+    #[test]
+    fn a_config_files_scouting_stands_unless_the_flag_is_given() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("z.json5");
+        std::fs::write(&file, "{ mode: \"client\", scouting: { multicast: { enabled: true } } }").unwrap();
+        let scouting = |flag: Option<bool>| {
+            let args = ZenohArgs {
+                zenoh_config: Some(file.clone()),
+                multicast_scouting: flag,
+                ..Default::default()
+            };
+            args.to_config().unwrap().get_json("scouting/multicast/enabled").unwrap()
+        };
+        assert_eq!(scouting(None), "true");
+        assert_eq!(scouting(Some(false)), "false");
+        assert_eq!(scouting(Some(true)), "true");
     }
 }

@@ -1,0 +1,39 @@
+//! `cemd router`: the launcher's embedded Zenoh router on its own, for runs spread over machines
+//! (the README's "across machines") without installing `zenohd`.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use cemd_fabric::{open_session, ZenohArgs};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RouterArgs {
+    /// Endpoints to listen on (repeatable), e.g. `tcp/0.0.0.0:7447` to accept other machines.
+    #[arg(long = "listen", value_name = "ENDPOINT", default_value = cemd_fabric::session::DEFAULT_ROUTER_ENDPOINT)]
+    pub listen: Vec<String>,
+    /// A Zenoh JSON5 config file (TLS, users, access control), applied before `--listen`.
+    #[arg(long = "zenoh-config", value_name = "FILE.json5")]
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// Multicast scouting (off unless given, or set by the config file).
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, require_equals = true, default_missing_value = "true")]
+    pub multicast_scouting: Option<bool>,
+}
+
+/// Runs the router until `stop` (Ctrl-C).
+pub fn run(args: &RouterArgs, stop: &AtomicBool) -> anyhow::Result<()> {
+    let zenoh = ZenohArgs {
+        listen: args.listen.clone(),
+        mode: Some("router".into()),
+        zenoh_config: args.zenoh_config.clone(),
+        multicast_scouting: args.multicast_scouting,
+        ..Default::default()
+    };
+    let session = open_session(&zenoh)?;
+    // Said on stdout, so scripts can wait for it.
+    println!("cemd router {} listening on {}", session.zid(), args.listen.join(", "));
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    drop(session);
+    Ok(())
+}

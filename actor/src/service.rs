@@ -74,12 +74,19 @@ impl PolicySlot {
     }
 }
 
-/// The newest pace message queued, if any arrived since the last call.
-fn newest_pace(inbox: &Inbox) -> Option<Pace> {
+/// The newest pace message queued, if any arrived since the last call; refused ones are counted.
+fn newest_pace(inbox: &Inbox, counters: &mut Counters) -> Option<Pace> {
     let mut pace = None;
-    while let Some(Delivery { payload, .. }) = inbox.try_recv() {
-        if let Ok(p) = decode::<Pace>(&payload) {
-            pace = Some(p);
+    while let Some(Delivery { key, payload }) = inbox.try_recv() {
+        match decode::<Pace>(&payload) {
+            Ok(p) => {
+                counters.accept();
+                pace = Some(p);
+            }
+            Err(e) => {
+                tracing::warn!(%key, error = %e, "dropping malformed pace message");
+                counters.refuse(&e);
+            }
         }
     }
     pace
@@ -116,6 +123,7 @@ pub fn run(config: &ActorConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> an
     tracing::info!(actor = config.id, env = %spec.name, policy_version = policy.version, "actor started");
 
     let mut pace = None::<Pace>;
+    let mut pace_counters = Counters::default();
     let (mut batches, mut finished) = (Vec::new(), Vec::new());
     let mut env_steps = 0u64;
     let mut returns = Vec::new();
@@ -124,7 +132,7 @@ pub fn run(config: &ActorConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> an
         while let Some(d) = policy_inbox.try_recv() {
             policy.offer(&d.payload, &spec);
         }
-        if let Some(p) = newest_pace(&pace_inbox) {
+        if let Some(p) = newest_pace(&pace_inbox, &mut pace_counters) {
             pace = Some(p);
         }
         let paused = match &pace {
@@ -160,6 +168,7 @@ pub fn run(config: &ActorConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> an
                 "policy_version": policy.version,
                 "paused": paused,
                 "policy_messages": &policy.counters,
+                "pace_messages": &pace_counters,
             });
             metrics_out.put_bytes(metrics::encode(Component::Actor, &id, &record))?;
             returns.clear();

@@ -44,6 +44,8 @@ pub enum Command {
     /// Write an expert directory (policy, demos, card, film strip) from a trained policy.
     #[command(hide = true)]
     ExpertCard(crate::zoo::ExpertCardArgs),
+    /// The embedded Zenoh router on its own (for components on several machines).
+    Router(crate::router::RouterArgs),
     /// A grid of runs (tasks x methods x seeds) that resumes where it was interrupted.
     Sweep(crate::sweep::SweepArgs),
     /// Tables 1 and 2 and the figures of a sweep's results directory (REPORT.md, PNG, SVG).
@@ -294,6 +296,7 @@ pub fn main() -> anyhow::Result<()> {
             println!("plot:    {}", args.run_dir.join("quickstart.png").display());
         }
         Command::Sweep(args) => crate::sweep::run(&args, &stop)?,
+        Command::Router(args) => crate::router::run(&args, &stop)?,
         Command::Report(args) => crate::report::run(&args)?,
         Command::Component(args) => run_component(&args, stop)?,
         Command::BenchRewards(args) => {

@@ -39,6 +39,12 @@ pub const COLUMNS: &[&str] = &[
     "eval_imitation_return",
     "eval_progress",
     "train_return",
+    // The TD reward's scale over the rows' window (r_g, or the env reward for an expert): a
+    // vanished EMD reward shows here.
+    "reward_mean",
+    "reward_p10",
+    "reward_p50",
+    "reward_p90",
     "malformed",
 ];
 
@@ -92,15 +98,19 @@ impl RunDir {
     /// Reopens the run directory of an interrupted run at its checkpoint: `metrics.csv` keeps its
     /// first `rows` data rows (those logged after the checkpoint are dropped, so the resumed run
     /// logs each evaluation once), and TensorBoard's events are rewritten from them into one file.
-    /// Fewer rows than the checkpoint counted, or other columns, are refused.
+    /// A file written by an earlier build with fewer columns is rewritten in this build's columns.
+    /// Fewer rows than the checkpoint counted, or an unknown column, are refused.
     pub fn resume(root: &Path, resolved_config_toml: &str, rows: usize) -> std::io::Result<Self> {
         let invalid = |msg: String| std::io::Error::new(std::io::ErrorKind::InvalidData, msg);
         let csv_path = root.join("metrics.csv");
         let text = fs::read_to_string(&csv_path)?;
         let mut lines = text.lines();
-        let header = lines.next().unwrap_or_default();
-        if header != COLUMNS.join(",") {
-            return Err(invalid(format!("{}: its columns are not this build's", csv_path.display())));
+        let mut header: Vec<&'static str> = Vec::new();
+        for name in lines.next().unwrap_or_default().split(',') {
+            let known = COLUMNS.iter().find(|c| **c == name).ok_or_else(|| {
+                invalid(format!("{}: column `{name}` is not one this build writes", csv_path.display()))
+            })?;
+            header.push(known);
         }
         let kept: Vec<&str> = lines.take(rows).collect();
         if kept.len() < rows {
@@ -113,7 +123,7 @@ impl RunDir {
         let mut parsed = Vec::with_capacity(rows);
         for line in &kept {
             let mut row = Row::default();
-            for (column, cell) in COLUMNS.iter().zip(line.split(',')) {
+            for (column, cell) in header.iter().zip(line.split(',')) {
                 if !cell.is_empty() {
                     let v = cell
                         .parse::<f64>()
@@ -123,10 +133,10 @@ impl RunDir {
             }
             parsed.push(row);
         }
-        let mut body = String::from(header);
+        let mut body = COLUMNS.join(",");
         body.push('\n');
-        for line in &kept {
-            body.push_str(line);
+        for row in &parsed {
+            body.push_str(&Self::csv_line(row));
             body.push('\n');
         }
         cemd_proto::durable::write_atomic(&csv_path, body.as_bytes())?;
@@ -144,6 +154,17 @@ impl RunDir {
         }
         events.flush()?;
         Ok(RunDir { root: root.to_path_buf(), csv, events, rows: parsed })
+    }
+
+    fn csv_line(row: &Row) -> String {
+        let cells: Vec<String> = COLUMNS
+            .iter()
+            .map(|c| match row.get(c) {
+                Some(v) if v.is_finite() => format!("{v}"),
+                _ => String::new(),
+            })
+            .collect();
+        cells.join(",")
     }
 
     fn step_of(row: &Row) -> u64 {
@@ -185,14 +206,7 @@ impl RunDir {
 
     /// Appends a row to the CSV and TensorBoard, and keeps it for the plots.
     pub fn log(&mut self, row: Row) -> std::io::Result<()> {
-        let cells: Vec<String> = COLUMNS
-            .iter()
-            .map(|c| match row.get(c) {
-                Some(v) if v.is_finite() => format!("{v}"),
-                _ => String::new(),
-            })
-            .collect();
-        writeln!(self.csv, "{}", cells.join(","))?;
+        writeln!(self.csv, "{}", Self::csv_line(&row))?;
         self.csv.flush()?;
         self.events.scalars(Self::step_of(&row), &Self::scalars_of(&row))?;
         self.events.flush()?;
@@ -241,6 +255,45 @@ mod tests {
         assert!(dir.path().join("learning_curves.png").metadata().unwrap().len() > 1000);
         assert!(fs::read_to_string(dir.path().join("learning_curves.svg")).unwrap().contains("<svg"));
         assert_eq!(fs::read_to_string(dir.path().join("config.toml")).unwrap(), "seed = 1\n");
+    }
+
+    #[test]
+    fn a_resume_keeps_the_checkpointed_rows_in_this_builds_columns_and_refuses_what_does_not_fit() {
+        let dir = tempfile::tempdir().unwrap();
+        // An earlier build's file: fewer columns, three rows, the last logged after the checkpoint.
+        let old = "env_steps,updates,eval_return\n1000,1,5\n2000,1001,7.5\n3000,2001,9\n";
+        fs::write(dir.path().join("metrics.csv"), old).unwrap();
+        let mut run = RunDir::resume(dir.path(), "seed = 1\n", 2).unwrap();
+        assert_eq!(run.rows().len(), 2);
+        assert_eq!(run.rows()[1].get("eval_return"), Some(7.5));
+        let mut row = Row::default();
+        row.set("env_steps", 3000.0).set("eval_return", 8.0).set("reward_p90", 0.5);
+        run.log(row).unwrap();
+        let csv = fs::read_to_string(dir.path().join("metrics.csv")).unwrap();
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(lines[0], COLUMNS.join(","));
+        assert_eq!(lines.len(), 4);
+        let cell = |line: &str, column: &str| {
+            let i = COLUMNS.iter().position(|c| *c == column).unwrap();
+            line.split(',').nth(i).unwrap().to_string()
+        };
+        assert_eq!((cell(lines[1], "env_steps"), cell(lines[1], "eval_return")), ("1000".into(), "5".into()));
+        assert_eq!((cell(lines[2], "updates"), cell(lines[2], "eval_return")), ("1001".into(), "7.5".into()));
+        assert_eq!(
+            (cell(lines[3], "env_steps"), cell(lines[3], "reward_p90")),
+            ("3000".into(), "0.5".into())
+        );
+        let events: Vec<_> = fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with("events.out"))
+            .collect();
+        assert_eq!(events.len(), 1, "TensorBoard is rewritten into one file");
+        drop(run);
+        let err = RunDir::resume(dir.path(), "", 9).err().unwrap().to_string();
+        assert!(err.contains("has 3 rows, the checkpoint counted 9"), "{err}");
+        fs::write(dir.path().join("metrics.csv"), "env_steps,bogus\n1,2\n").unwrap();
+        let err = RunDir::resume(dir.path(), "", 1).err().unwrap().to_string();
+        assert!(err.contains("`bogus`"), "{err}");
     }
 
     #[test]

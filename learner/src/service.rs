@@ -166,6 +166,9 @@ pub fn selection_score(source: RewardSource, report: &EvalReport) -> Option<f64>
     }
 }
 
+/// An episode no batch continued for this long belongs to a dead actor.
+const ABANDONED_AFTER: Duration = Duration::from_secs(120);
+
 /// The episode id in replay: unique per (incarnation, episode) of one actor.
 fn replay_episode(stream: &cemd_proto::messages::StreamId) -> u64 {
     cemd_actor::rollout::derive_seed(stream.incarnation, stream.episode, 3)
@@ -176,7 +179,10 @@ struct Intake {
     env_steps: u64,
     by_actor: std::collections::BTreeMap<u32, u64>,
     train_returns: Vec<f64>,
-    running_return: std::collections::HashMap<(u32, u64, u64), f64>,
+    /// Training-episode returns so far, and when a batch last continued each.
+    running_return: std::collections::HashMap<(u32, u64, u64), (f64, Instant)>,
+    /// The TD rewards inserted since the last logged row (`reward_*` columns).
+    scale: cemd_reward_server::RewardScale,
 }
 
 impl Intake {
@@ -212,7 +218,6 @@ impl Intake {
             self.counters.refuse(&e);
             return;
         }
-        self.counters.accept();
         let episode = replay_episode(&batch.stream);
         let n = batch.steps();
         let key = (batch.stream.actor, batch.stream.incarnation, batch.stream.episode);
@@ -235,19 +240,29 @@ impl Intake {
                 terminal,
             });
             if let Err(e) = pushed {
+                // Counted once, as refused: the steps before it (valid) stay in replay.
+                tracing::warn!(key = %d.key, error = %e, "refusing a batch replay does not take");
                 self.counters.refuse(&e);
-                continue;
+                return;
             }
             self.env_steps += 1;
+            self.scale.push(r_g);
             *self.by_actor.entry(batch.stream.actor).or_default() += 1;
         }
-        let ret = self.running_return.entry(key).or_insert(0.0);
-        *ret += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
+        self.counters.accept();
+        let ret = self.running_return.entry(key).or_insert((0.0, Instant::now()));
+        ret.0 += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
+        ret.1 = Instant::now();
         if batch.ends_episode() {
-            if let Some(r) = self.running_return.remove(&key) {
+            if let Some((r, _)) = self.running_return.remove(&key) {
                 self.train_returns.push(r);
             }
         }
+    }
+
+    /// Forgets the running returns of episodes no batch continued for `idle` (a dead actor's).
+    fn forget_abandoned(&mut self, idle: Duration) {
+        self.running_return.retain(|_, (_, seen)| seen.elapsed() < idle);
     }
 }
 
@@ -370,6 +385,7 @@ pub fn run(
         by_actor: Default::default(),
         train_returns: progress.as_ref().map_or_else(Vec::new, |p| p.train_returns.clone()),
         running_return: Default::default(),
+        scale: Default::default(),
     };
     let mut version = progress.as_ref().map_or(0, |p| p.policy_version);
     let mut next_eval = progress.as_ref().map_or(service.eval_every, |p| p.next_eval);
@@ -545,6 +561,12 @@ pub fn run(
             if let Some(v) = report.mean_imitation_return {
                 row.set("eval_imitation_return", v);
             }
+            if let Some(s) = intake.scale.take() {
+                row.set("reward_mean", s.mean)
+                    .set("reward_p10", s.p10)
+                    .set("reward_p50", s.p50)
+                    .set("reward_p90", s.p90);
+            }
             if !intake.train_returns.is_empty() {
                 row.set(
                     "train_return",
@@ -553,6 +575,7 @@ pub fn run(
                 intake.train_returns.clear();
             }
             run_dir.log(row)?;
+            intake.forget_abandoned(ABANDONED_AFTER);
             if let Err(e) = run_dir.plot(&format!("{} ({})", spec.name, service.run)) {
                 tracing::warn!(error = %e, "could not draw the learning curves");
             }
@@ -743,6 +766,71 @@ impl RunArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cemd_proto::messages::StreamId;
+
+    fn rewarded(obs_dim: u32, first_step: u32, steps: usize, ends: bool) -> Delivery {
+        let o = obs_dim as usize;
+        let transitions = TransitionBatch {
+            run: "r".into(),
+            stream: StreamId { actor: 1, incarnation: 9, episode: 4 },
+            first_step,
+            policy_version: 2,
+            evaluation: false,
+            obs_dim,
+            act_dim: 1,
+            observations: vec![0.5; steps * o],
+            actions: vec![0.1; steps],
+            next_observations: vec![0.25; steps * o],
+            env_rewards: vec![2.0; steps],
+            terminated: false,
+            truncated: ends,
+        };
+        let batch = RewardedBatch { transitions, r_g: vec![1.5; steps], r_ub: vec![2.5; steps] };
+        Delivery { key: "cemd/r/rewarded/1".into(), payload: encode(&batch) }
+    }
+
+    #[test]
+    fn the_intake_counts_every_message_once_and_inserts_only_what_fits() {
+        let mut intake = Intake {
+            counters: Counters::default(),
+            env_steps: 0,
+            by_actor: Default::default(),
+            train_returns: Vec::new(),
+            running_return: Default::default(),
+            scale: Default::default(),
+        };
+        let mut replay = ReplayBuffer::new(100, 3, 1);
+        intake.take(&rewarded(3, 0, 4, false), RewardSource::Emd, &mut replay);
+        intake.take(&rewarded(5, 0, 4, false), RewardSource::Emd, &mut replay);
+        intake.take(&Delivery { key: "k".into(), payload: vec![1, 2, 3] }, RewardSource::Emd, &mut replay);
+        let mut past_the_end = decode::<RewardedBatch>(&rewarded(3, 0, 4, false).payload).unwrap();
+        past_the_end.transitions.first_step = u32::MAX - 1;
+        let payload = encode(&past_the_end);
+        intake.take(&Delivery { key: "k".into(), payload }, RewardSource::Emd, &mut replay);
+        intake.take(&rewarded(3, 4, 2, true), RewardSource::Emd, &mut replay);
+        let c = &intake.counters;
+        assert_eq!((c.received, c.accepted, c.malformed), (5, 2, 3), "{c:?}");
+        assert_eq!((intake.env_steps, replay.len()), (6, 6));
+        assert_eq!(intake.train_returns, vec![12.0], "six steps of env reward 2");
+        let scale = intake.scale.take().unwrap();
+        assert_eq!((scale.n, scale.p50), (6, 1.5), "the TD reward (r_g) is what the scale sees");
+    }
+
+    #[test]
+    fn an_abandoned_episodes_running_return_is_forgotten() {
+        let Some(long_ago) = Instant::now().checked_sub(Duration::from_secs(600)) else { return };
+        let mut intake = Intake {
+            counters: Counters::default(),
+            env_steps: 0,
+            by_actor: Default::default(),
+            train_returns: Vec::new(),
+            running_return: [((1, 1, 1), (5.0, long_ago)), ((2, 1, 1), (3.0, Instant::now()))].into(),
+            scale: Default::default(),
+        };
+        intake.forget_abandoned(ABANDONED_AFTER);
+        assert_eq!(intake.running_return.len(), 1);
+        assert!(intake.running_return.contains_key(&(2, 1, 1)));
+    }
 
     #[test]
     fn check_refuses_what_cannot_run_and_names_it() {

@@ -95,6 +95,14 @@ impl Message for TransitionBatch {
                 reason: format!("{steps} steps is not in 1..={MAX_BATCH_STEPS}"),
             });
         }
+        // Step indices are u32 along an episode: a batch that would run past u32::MAX is no
+        // producer's (it would wrap in every consumer's arithmetic).
+        if self.next_step() > u32::MAX as u64 {
+            return Err(DecodeError::Invalid {
+                field: "first_step",
+                reason: format!("{} + {steps} steps runs past the last step index", self.first_step),
+            });
+        }
         if self.terminated && self.truncated {
             return Err(DecodeError::Invalid {
                 field: "terminated",
@@ -177,15 +185,38 @@ impl Pace {
     /// this actor's steps in flight reach the allowance.
     pub fn holds_back(&self, actor: u32, sent: u64) -> bool {
         let received = self.received_by_actor.iter().find(|(a, _)| *a == actor).map_or(0, |(_, n)| *n);
-        self.env_steps_received + sent.saturating_sub(received) >= self.env_steps_allowed
+        self.env_steps_received.saturating_add(sent.saturating_sub(received)) >= self.env_steps_allowed
     }
 }
+
+/// More actors than any run has (a bound on what one pace message may list).
+pub const MAX_PACED_ACTORS: usize = 65_536;
 
 impl Message for Pace {
     const KIND: MessageKind = MessageKind::Pace;
 
+    /// What the learner sends: each actor once, and per-actor counts that sum to at most the total
+    /// (less after a resume, whose receipts start again).
     fn validate(&self) -> Result<(), DecodeError> {
-        Ok(())
+        let invalid = |reason: String| DecodeError::Invalid { field: "received_by_actor", reason };
+        if self.received_by_actor.len() > MAX_PACED_ACTORS {
+            return Err(invalid(format!(
+                "{} actors (at most {MAX_PACED_ACTORS})",
+                self.received_by_actor.len()
+            )));
+        }
+        let mut actors: Vec<u32> = self.received_by_actor.iter().map(|(a, _)| *a).collect();
+        actors.sort_unstable();
+        if actors.windows(2).any(|w| w[0] == w[1]) {
+            return Err(invalid("an actor is listed twice".into()));
+        }
+        let sum = self.received_by_actor.iter().try_fold(0u64, |acc, (_, n)| acc.checked_add(*n));
+        match sum {
+            Some(sum) if sum <= self.env_steps_received => Ok(()),
+            _ => {
+                Err(invalid(format!("the per-actor counts exceed the {} received", self.env_steps_received)))
+            }
+        }
     }
 }
 
@@ -339,6 +370,35 @@ mod tests {
         assert!(pace.holds_back(1, 110), "50 in flight: 150 >= 150");
         assert!(pace.holds_back(3, 50), "an actor the learner has not heard of has all its steps in flight");
         assert!(!pace.holds_back(2, 10), "fewer sent than received (a restart) counts as none in flight");
+        let huge = Pace { env_steps_received: u64::MAX - 1, env_steps_allowed: u64::MAX, ..pace.clone() };
+        assert!(huge.holds_back(3, u64::MAX), "no overflow: the sum saturates and holds the actor back");
+    }
+
+    #[test]
+    fn implausible_pace_and_step_indices_are_refused() {
+        let pace = Pace {
+            env_steps_received: 100,
+            env_steps_allowed: 150,
+            learner_step: 0,
+            received_by_actor: vec![],
+        };
+        assert!(decode::<Pace>(&encode(&pace)).is_ok());
+        for bad in [vec![(1, 60), (1, 40)], vec![(1, 60), (2, 41)], vec![(1, u64::MAX), (2, 2)]] {
+            let p = Pace { received_by_actor: bad.clone(), ..pace.clone() };
+            let err = decode::<Pace>(&encode(&p)).unwrap_err();
+            assert!(
+                matches!(err, DecodeError::Invalid { field: "received_by_actor", .. }),
+                "{bad:?}: {err:?}"
+            );
+        }
+        let mut b = batch(4);
+        b.first_step = u32::MAX - 2;
+        assert!(matches!(
+            decode::<TransitionBatch>(&encode(&b)),
+            Err(DecodeError::Invalid { field: "first_step", .. })
+        ));
+        b.first_step = u32::MAX - 4;
+        assert!(decode::<TransitionBatch>(&encode(&b)).is_ok(), "the last four step indices are fine");
     }
 
     #[test]

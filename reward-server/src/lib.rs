@@ -4,6 +4,7 @@
 //! - [`reward`]: the reward configuration and the mapping `r = alpha * exp(-sigma * e)`.
 //! - [`greedy`]: per-episode greedy coupling (paper eq. 3) and its lower bound (eq. 6), one stream each.
 //! - [`exact`]: exact optimal transport between uniform masses (the paper's "true EMD", Table 2).
+//! - [`scale`]: the per-step rewards' mean and quantiles, to see a vanished EMD reward.
 //! - [`score`]: the offline `score` command's computation.
 //! - [`streams`]: per-(actor, episode) stream bookkeeping: in-order batches or the episode is dropped.
 //! - [`service`]: `cemd-reward-server run`, the rewarder on the Zenoh fabric.
@@ -12,6 +13,7 @@ pub mod exact;
 pub mod expert;
 pub mod greedy;
 pub mod reward;
+pub mod scale;
 pub mod score;
 pub mod service;
 pub mod streams;
@@ -20,6 +22,7 @@ pub use exact::{exact_emd, exact_transport, EmdError, Transport};
 pub use expert::{ExpertConfig, ExpertSet};
 pub use greedy::{StepReward, StreamRewarder};
 pub use reward::RewardConfig;
+pub use scale::{RewardScale, ScaleSummary};
 pub use score::{score, score_with, ScoreConfig, ScoreReport};
 
 /// Errors of the reward computations.

@@ -85,6 +85,12 @@ impl Default for ServerConfig {
 }
 
 /// Serves until `stop` is set.
+/// An open episode no batch continued for this long belongs to a dead actor: it is dropped.
+pub const ABANDONED_AFTER: Duration = Duration::from_secs(120);
+
+/// Rewards below this fraction of alpha (at the 90th percentile) count as vanished.
+pub const VANISHED_FRACTION: f64 = 1e-3;
+
 pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let keys = Keys::new(&config.run)?;
     // Refuse bad files and constants before joining the network.
@@ -107,6 +113,8 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
     let mut counters = Counters::default();
     let mut last_metrics = Instant::now();
     let mut window = (Instant::now(), 0u64);
+    let mut scale = crate::RewardScale::default();
+    let mut last_vanish_warning: Option<Instant> = None;
 
     while !stop.load(Ordering::Relaxed) {
         if let Some(delivery) = inbox.recv_timeout(Duration::from_millis(100)) {
@@ -119,7 +127,17 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
                 Ok(batch) => {
                     counters.accept();
                     let actor = batch.stream.actor;
-                    match table.offer(batch)? {
+                    let stream = batch.stream;
+                    let offered = match table.offer(batch) {
+                        Ok(outcome) => outcome,
+                        Err(e) => {
+                            // One bad batch drops its episode, not the server.
+                            tracing::warn!(actor, error = %e, "the rewarder failed on a batch; dropping its episode");
+                            table.drop_failed(stream);
+                            continue;
+                        }
+                    };
+                    match offered {
                         Outcome::Rewarded(rewarded, score) => {
                             if let Some(score) = score {
                                 let record = serde_json::json!({"kind": "evaluation", "score": score});
@@ -130,6 +148,7 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
                                 ))?;
                             }
                             if !rewarded.transitions.evaluation {
+                                scale.extend(&rewarded.r_g);
                                 if let std::collections::hash_map::Entry::Vacant(e) = outboxes.entry(actor) {
                                     e.insert(Outbox::declare(&session, &keys.rewarded(actor))?);
                                 }
@@ -144,8 +163,22 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
             }
         }
         if last_metrics.elapsed() >= Duration::from_secs(1) {
+            table.expire_idle(ABANDONED_AFTER);
             let stats = table.stats();
             let dt = window.0.elapsed().as_secs_f64().max(1e-9);
+            let reward_scale = scale.take();
+            if let Some(s) = reward_scale.filter(|s| s.vanished(config.reward.alpha, VANISHED_FRACTION)) {
+                if last_vanish_warning.is_none_or(|t| t.elapsed() >= Duration::from_secs(60)) {
+                    tracing::warn!(
+                        p90 = s.p90,
+                        alpha = config.reward.alpha,
+                        "the EMD reward has vanished: 9 in 10 rewards are below {VANISHED_FRACTION} alpha, so the agent sits \
+                         far from every expert atom (near-constant standardised dimensions, a sharp beta) and learns \
+                         survival, not imitation"
+                    );
+                    last_vanish_warning = Some(Instant::now());
+                }
+            }
             let record = serde_json::json!({
                 "kind": "progress",
                 "shard": config.shard.to_string(),
@@ -153,6 +186,7 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
                 "streams_active": table.active_streams(),
                 "streams": stats,
                 "rewarded_steps_per_s": (stats.rewarded_steps - window.1) as f64 / dt,
+                "reward_scale": reward_scale,
             });
             window = (Instant::now(), stats.rewarded_steps);
             metrics_out.put_bytes(metrics::encode(Component::RewardServer, &id, &record))?;

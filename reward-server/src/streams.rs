@@ -3,8 +3,9 @@
 //! step 0. A stream that skips, repeats or restarts a step is never mis-rewarded: the whole episode is
 //! dropped (its earlier batches were correct and stay), and counted by reason.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use cemd_proto::messages::{RewardedBatch, StreamId, TransitionBatch};
 use serde::Serialize;
@@ -34,8 +35,15 @@ pub struct StreamStats {
     pub rewarded_steps: u64,
     pub episodes_completed: u64,
     pub episodes_dropped: u64,
+    /// Open episodes no batch continued for the idle limit (their actor died): dropped too.
+    pub episodes_abandoned: u64,
     pub dropped_batches: HashMap<String, u64>,
 }
+
+/// Closed streams remembered (to refuse their late batches by name); the oldest are forgotten
+/// beyond this, so the table's memory stays bounded however long a run goes. A forgotten stream's
+/// late batch is still never rewarded wrongly: it does not start at step 0 (`MissedStart`).
+pub const MAX_CLOSED_STREAMS: usize = 65_536;
 
 struct Stream {
     rewarder: StreamRewarder,
@@ -44,6 +52,7 @@ struct Stream {
     evaluation: Option<(Vec<f32>, Vec<f32>)>,
     env_return: f64,
     gap_sum: f64,
+    last_seen: Instant,
 }
 
 /// What a finished evaluation episode scored.
@@ -69,6 +78,8 @@ pub struct StreamTable {
     reward: RewardConfig,
     active: HashMap<StreamId, Stream>,
     closed: HashSet<StreamId>,
+    /// `closed` in the order of closing, to forget the oldest.
+    closed_order: VecDeque<StreamId>,
     stats: StreamStats,
 }
 
@@ -81,6 +92,7 @@ impl StreamTable {
             reward,
             active: HashMap::new(),
             closed: HashSet::new(),
+            closed_order: VecDeque::new(),
             stats: StreamStats::default(),
         })
     }
@@ -93,10 +105,52 @@ impl StreamTable {
         self.active.len()
     }
 
+    pub fn closed_streams(&self) -> usize {
+        self.closed.len()
+    }
+
+    /// Remembers `stream` as closed; true if it was not already.
+    fn close(&mut self, stream: StreamId) -> bool {
+        if !self.closed.insert(stream) {
+            return false;
+        }
+        self.closed_order.push_back(stream);
+        while self.closed_order.len() > MAX_CLOSED_STREAMS {
+            if let Some(old) = self.closed_order.pop_front() {
+                self.closed.remove(&old);
+            }
+        }
+        true
+    }
+
+    /// Drops the open episodes no batch continued for `idle` (a dead or restarted actor's), so
+    /// they do not hold memory for ever; their late batches are refused as `ClosedStream`.
+    pub fn expire_idle(&mut self, idle: Duration) -> usize {
+        let stale: Vec<StreamId> =
+            self.active.iter().filter(|(_, s)| s.last_seen.elapsed() >= idle).map(|(id, _)| *id).collect();
+        for id in &stale {
+            self.active.remove(id);
+            if self.close(*id) {
+                self.stats.episodes_dropped += 1;
+                self.stats.episodes_abandoned += 1;
+            }
+        }
+        stale.len()
+    }
+
+    /// Drops the episode of a batch the rewarder failed on (counted like any refusal).
+    pub fn drop_failed(&mut self, stream: StreamId) {
+        self.active.remove(&stream);
+        if self.close(stream) {
+            self.stats.episodes_dropped += 1;
+        }
+        *self.stats.dropped_batches.entry("reward_error".into()).or_default() += 1;
+    }
+
     fn drop_batch(&mut self, stream: StreamId, reason: DropReason) -> Outcome {
         self.active.remove(&stream);
         // Counted once per episode: the first refusal closes it, later batches are `ClosedStream`.
-        if self.closed.insert(stream) {
+        if self.close(stream) {
             self.stats.episodes_dropped += 1;
         }
         let name =
@@ -121,8 +175,15 @@ impl StreamTable {
             }
             let rewarder = StreamRewarder::new(self.expert.clone(), &self.reward)?;
             let evaluation = batch.evaluation.then(|| (Vec::new(), Vec::new()));
-            self.active
-                .insert(id, Stream { rewarder, next_step: 0, evaluation, env_return: 0.0, gap_sum: 0.0 });
+            let stream = Stream {
+                rewarder,
+                next_step: 0,
+                evaluation,
+                env_return: 0.0,
+                gap_sum: 0.0,
+                last_seen: Instant::now(),
+            };
+            self.active.insert(id, stream);
         }
         let expected = self.active[&id].next_step;
         let first = batch.first_step as u64;
@@ -131,6 +192,7 @@ impl StreamTable {
             return Ok(self.drop_batch(id, reason));
         }
         let stream = self.active.get_mut(&id).expect("stream inserted above");
+        stream.last_seen = Instant::now();
         let steps = batch.steps();
         let (mut r_g, mut r_ub) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
         for i in 0..steps {
@@ -150,7 +212,7 @@ impl StreamTable {
         let mut score = None;
         if batch.ends_episode() {
             let stream = self.active.remove(&id).expect("stream present");
-            self.closed.insert(id);
+            self.close(id);
             self.stats.episodes_completed += 1;
             if let Some((obs, act)) = stream.evaluation {
                 let n = stream.next_step as usize;
@@ -164,5 +226,78 @@ impl StreamTable {
             }
         }
         Ok(Outcome::Rewarded(Box::new(RewardedBatch { transitions: batch, r_g, r_ub }), score))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use cemd_proto::demos::Demonstrations;
+
+    use super::*;
+    use crate::ExpertConfig;
+
+    fn table() -> StreamTable {
+        let obs: Vec<f32> = (0..40).map(|i| (i as f32 * 0.1).sin()).collect();
+        let act: Vec<f32> = (0..20).map(|i| (i as f32 * 0.2).cos()).collect();
+        let demos = Demonstrations::new(2, 1, obs, act, vec![20], None).unwrap();
+        let config = ExpertConfig { subsample: 1, ..Default::default() };
+        let expert = Arc::new(ExpertSet::build(&demos, &config, 0).unwrap());
+        StreamTable::new(expert, RewardConfig { horizon: 20, ..Default::default() }).unwrap()
+    }
+
+    fn batch(actor: u32, episode: u64, first_step: u32, steps: usize, ends: bool) -> TransitionBatch {
+        TransitionBatch {
+            run: "r".into(),
+            stream: StreamId { actor, incarnation: 1, episode },
+            first_step,
+            policy_version: 1,
+            evaluation: false,
+            obs_dim: 2,
+            act_dim: 1,
+            observations: vec![0.1; steps * 2],
+            actions: vec![0.2; steps],
+            next_observations: vec![0.1; steps * 2],
+            env_rewards: vec![1.0; steps],
+            terminated: false,
+            truncated: ends,
+        }
+    }
+
+    #[test]
+    fn the_set_of_closed_streams_stays_bounded_and_late_batches_are_still_refused() {
+        let mut t = table();
+        let n = MAX_CLOSED_STREAMS as u64 + 10;
+        for e in 0..n {
+            assert!(matches!(t.offer(batch(0, e, 0, 1, true)).unwrap(), Outcome::Rewarded(..)));
+        }
+        assert_eq!(t.closed_streams(), MAX_CLOSED_STREAMS);
+        assert_eq!(t.stats().episodes_completed, n);
+        // A late batch of the newest closed episode is refused by name; of a forgotten one, as
+        // not starting at step 0: neither is rewarded.
+        assert!(matches!(
+            t.offer(batch(0, n - 1, 1, 1, false)).unwrap(),
+            Outcome::Dropped(DropReason::ClosedStream)
+        ));
+        assert!(matches!(
+            t.offer(batch(0, 0, 1, 1, false)).unwrap(),
+            Outcome::Dropped(DropReason::MissedStart)
+        ));
+    }
+
+    #[test]
+    fn an_abandoned_open_episode_is_expired_and_its_late_batches_refused() {
+        let mut t = table();
+        assert!(matches!(t.offer(batch(3, 1, 0, 2, false)).unwrap(), Outcome::Rewarded(..)));
+        assert!(matches!(t.offer(batch(4, 1, 0, 2, false)).unwrap(), Outcome::Rewarded(..)));
+        assert_eq!(t.expire_idle(Duration::from_secs(60)), 0, "both were just continued");
+        std::thread::sleep(Duration::from_millis(30));
+        assert!(matches!(t.offer(batch(4, 1, 2, 2, false)).unwrap(), Outcome::Rewarded(..)));
+        assert_eq!(t.expire_idle(Duration::from_millis(20)), 1);
+        assert_eq!(t.active_streams(), 1);
+        assert_eq!((t.stats().episodes_abandoned, t.stats().episodes_dropped), (1, 1));
+        assert!(matches!(
+            t.offer(batch(3, 1, 2, 2, false)).unwrap(),
+            Outcome::Dropped(DropReason::ClosedStream)
+        ));
     }
 }

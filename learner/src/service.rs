@@ -387,14 +387,25 @@ pub fn run(
         running_return: Default::default(),
         scale: Default::default(),
     };
-    let mut version = progress.as_ref().map_or(0, |p| p.policy_version);
-    let mut next_eval = progress.as_ref().map_or(service.eval_every, |p| p.next_eval);
+    let mut schedule = match &progress {
+        Some(p) => Schedule {
+            version: p.policy_version,
+            next_eval: p.next_eval,
+            last_eval_at: p.last_eval_at,
+            last_eval: p.last_eval.clone(),
+            best: p.best.clone(),
+        },
+        None => Schedule {
+            version: 0,
+            next_eval: service.eval_every,
+            last_eval_at: None,
+            last_eval: None,
+            best: None,
+        },
+    };
     let mut last_pace = Instant::now() - Duration::from_secs(1);
     let mut last_metrics = Instant::now();
     let mut window_start = (Instant::now(), intake.env_steps, learner.num_updates());
-    let mut last_eval: Option<EvalReport> = progress.as_ref().and_then(|p| p.last_eval.clone());
-    let mut last_eval_at: Option<u64> = progress.as_ref().and_then(|p| p.last_eval_at);
-    let mut best: Option<Best> = progress.as_ref().and_then(|p| p.best.clone());
     let wall_s = |started: &Instant| earlier_wall_s + started.elapsed().as_secs_f64();
     let broadcast = |learner: &Learner, version: u64| -> anyhow::Result<()> {
         let message = PolicyWeights {
@@ -418,31 +429,32 @@ pub fn run(
     if std::env::var_os("CEMD_NO_PROGRESS").is_some() {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    if version > 0 {
+    if schedule.version > 0 {
         // Resumed: actors (new or waiting) act with the checkpoint's policy at once.
-        broadcast(&learner, version)?;
+        broadcast(&learner, schedule.version)?;
     }
     let checkpoint = |learner: &Learner,
                       replay: &ReplayBuffer,
                       run_dir: &RunDir,
                       intake: &Intake,
-                      at: Checkpoint<'_>|
+                      schedule: &Schedule,
+                      finished: bool|
      -> anyhow::Result<()> {
         let progress = Progress {
             format_version: 1,
             config: resolved.clone(),
             env_steps: intake.env_steps,
             updates: learner.num_updates(),
-            policy_version: at.version,
-            next_eval: at.next_eval,
-            last_eval_at: at.last_eval_at,
-            last_eval: at.last_eval.cloned(),
-            best: at.best.cloned(),
+            policy_version: schedule.version,
+            next_eval: schedule.next_eval,
+            last_eval_at: schedule.last_eval_at,
+            last_eval: schedule.last_eval.clone(),
+            best: schedule.best.clone(),
             csv_rows: run_dir.rows().len(),
-            wall_s: at.wall_s,
+            wall_s: wall_s(&started),
             malformed: intake.counters.malformed,
             train_returns: intake.train_returns.clone(),
-            finished: at.finished,
+            finished,
         };
         resume::save(run_dir.root(), learner, replay, &progress).context("writing the checkpoint")
     };
@@ -481,21 +493,12 @@ pub fn run(
             learner.update(&replay)?;
             // The version is the update count, so it keeps increasing across a --resume and actors
             // (which only take newer versions) follow a resumed learner.
-            if version == 0 || learner.num_updates() % service.broadcast_every == 0 {
-                version = learner.num_updates();
-                broadcast(&learner, version)?;
+            if schedule.version == 0 || learner.num_updates() % service.broadcast_every == 0 {
+                schedule.version = learner.num_updates();
+                broadcast(&learner, schedule.version)?;
             }
             if service.checkpoint_every > 0 && learner.num_updates() % service.checkpoint_every == 0 {
-                let at = Checkpoint {
-                    version,
-                    next_eval,
-                    last_eval_at,
-                    last_eval: last_eval.as_ref(),
-                    best: best.as_ref(),
-                    wall_s: wall_s(&started),
-                    finished: false,
-                };
-                checkpoint(&learner, &replay, &run_dir, &intake, at)?;
+                checkpoint(&learner, &replay, &run_dir, &intake, &schedule, false)?;
             }
         }
 
@@ -504,18 +507,19 @@ pub fn run(
         finished = intake.env_steps >= service.total_env_steps && caught_up;
         // Due once the updates owed to `next_eval` env steps are made, so every evaluation point
         // sits at the same (env steps, updates) however fast the actors run.
-        let due =
-            intake.env_steps >= next_eval && learner.num_updates() >= limiter.updates_allowed(next_eval);
+        let due = intake.env_steps >= schedule.next_eval
+            && learner.num_updates() >= limiter.updates_allowed(schedule.next_eval);
         // The last evaluation may already stand at the final env-step count.
-        let evaluated_here = last_eval_at == Some(intake.env_steps);
+        let evaluated_here = schedule.last_eval_at == Some(intake.env_steps);
         if due || (finished && !evaluated_here) {
-            last_eval_at = Some(intake.env_steps);
+            schedule.last_eval_at = Some(intake.env_steps);
             // A planned evaluation is logged at its planned env-step count: the policy has made
             // exactly the updates owed to it, whatever the actors delivered meanwhile (up to the
             // rate limiter's slack more; `replay_size` shows it), so every run and every resumed
             // run logs the same x values. The last one is logged where the run ended.
-            let logged_at = if due { next_eval } else { intake.env_steps };
-            next_eval = if due { next_eval + service.eval_every } else { logged_at + service.eval_every };
+            let logged_at = if due { schedule.next_eval } else { intake.env_steps };
+            schedule.next_eval =
+                if due { schedule.next_eval + service.eval_every } else { logged_at + service.eval_every };
             let report = evaluate(
                 eval_env.as_mut(),
                 &learner.policy()?,
@@ -593,12 +597,12 @@ pub fn run(
             });
             metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
             let score = selection_score(learner_cfg.reward_source, &report);
-            if let Some(score) = score.filter(|s| best.as_ref().is_none_or(|b| *s > b.score)) {
+            if let Some(score) = score.filter(|s| schedule.best.as_ref().is_none_or(|b| *s > b.score)) {
                 run_dir.write_file(
                     "best_policy.safetensors",
-                    &learner.policy()?.to_safetensors(version.max(1)),
+                    &learner.policy()?.to_safetensors(schedule.version.max(1)),
                 )?;
-                best = Some(Best { score, report: report.clone(), env_steps: intake.env_steps });
+                schedule.best = Some(Best { score, report: report.clone(), env_steps: intake.env_steps });
             }
             if service.stop_at_return.is_some_and(|target| report.mean_return >= target) {
                 tracing::info!(
@@ -608,20 +612,11 @@ pub fn run(
                 );
                 finished = true;
             }
-            last_eval = Some(report);
+            schedule.last_eval = Some(report);
             window_start = (Instant::now(), intake.env_steps, learner.num_updates());
             // After every logged row, so a resume never logs a row twice nor loses one.
             if !finished {
-                let at = Checkpoint {
-                    version,
-                    next_eval,
-                    last_eval_at,
-                    last_eval: last_eval.as_ref(),
-                    best: best.as_ref(),
-                    wall_s: wall_s(&started),
-                    finished: false,
-                };
-                checkpoint(&learner, &replay, &run_dir, &intake, at)?;
+                checkpoint(&learner, &replay, &run_dir, &intake, &schedule, false)?;
             }
         }
         if last_metrics.elapsed() >= Duration::from_secs(1) {
@@ -630,10 +625,10 @@ pub fn run(
                 "env_steps": intake.env_steps,
                 "updates": learner.num_updates(),
                 "replay": replay.len(),
-                "policy_version": version,
+                "policy_version": schedule.version,
                 "received": &intake.counters,
-                "last_eval_return": last_eval.as_ref().map(|e| e.mean_return),
-                "last_eval_emd": last_eval.as_ref().and_then(|e| e.mean_emd),
+                "last_eval_return": schedule.last_eval.as_ref().map(|e| e.mean_return),
+                "last_eval_emd": schedule.last_eval.as_ref().and_then(|e| e.mean_emd),
             });
             metrics_out.put_bytes(metrics::encode(Component::Learner, "0", &record))?;
             last_metrics = Instant::now();
@@ -645,30 +640,21 @@ pub fn run(
 
     // 5. Leave the results: a stopped run its checkpoint, a finished one its summary too.
     bar.finish_and_clear();
-    let policy_bytes = learner.policy()?.to_safetensors(version.max(1));
+    let policy_bytes = learner.policy()?.to_safetensors(schedule.version.max(1));
     run_dir.write_file("policy.safetensors", &policy_bytes)?;
+    checkpoint(&learner, &replay, &run_dir, &intake, &schedule, finished)?;
     let wall = wall_s(&started);
-    let at = Checkpoint {
-        version,
-        next_eval,
-        last_eval_at,
-        last_eval: last_eval.as_ref(),
-        best: best.as_ref(),
-        wall_s: wall,
-        finished,
-    };
-    checkpoint(&learner, &replay, &run_dir, &intake, at)?;
     let summary = RunSummary {
         env_steps: intake.env_steps,
         updates: learner.num_updates(),
         wall_s: wall,
         updates_per_s: learner.num_updates() as f64 / wall.max(1e-9),
-        final_eval: last_eval,
+        final_eval: schedule.last_eval,
         malformed: intake.counters.malformed,
         policy_path: run_dir.root().join("policy.safetensors"),
-        best_policy_path: best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
-        best_at_env_steps: best.as_ref().map(|b| b.env_steps),
-        best_eval: best.map(|b| b.report),
+        best_policy_path: schedule.best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
+        best_at_env_steps: schedule.best.as_ref().map(|b| b.env_steps),
+        best_eval: schedule.best.map(|b| b.report),
     };
     if finished {
         run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
@@ -678,15 +664,15 @@ pub fn run(
     Ok(summary)
 }
 
-/// Where a checkpoint is taken: the loop's state that is not in the learner, replay or intake.
-struct Checkpoint<'a> {
+/// The loop's own state beyond learner, replay and intake: what a checkpoint's progress records.
+struct Schedule {
+    /// The version of the last broadcast policy (its update count).
     version: u64,
+    /// The env-step count of the next planned evaluation.
     next_eval: u64,
     last_eval_at: Option<u64>,
-    last_eval: Option<&'a EvalReport>,
-    best: Option<&'a Best>,
-    wall_s: f64,
-    finished: bool,
+    last_eval: Option<EvalReport>,
+    best: Option<Best>,
 }
 
 /// The summary a finished run left in `run_dir`.

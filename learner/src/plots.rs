@@ -35,26 +35,12 @@ pub fn format_steps(x: f64) -> String {
         u += 1;
     }
     let pick = UNITS[u];
-    let v = round2(x / pick.0);
-    let mut s = format!("{v:.2}");
-    while s.ends_with('0') {
-        s.pop();
-    }
-    if s.ends_with('.') {
-        s.pop();
-    }
-    if s == "-0" {
-        s = "0".into();
-    }
-    format!("{s}{}", pick.1)
+    format!("{}{}", trim_number(format!("{:.2}", round2(x / pick.0))), pick.1)
 }
 
-/// A value tick label on an axis spanning `span`: about three significant digits of the span,
-/// trailing zeros dropped (`1000`, `0.25`, `-0.4`), never `1000.0`.
-pub fn format_value(y: f64, span: f64) -> String {
-    let decimals =
-        if span > 0.0 && span.is_finite() { (2 - span.log10().floor() as i64).clamp(0, 6) } else { 3 };
-    let mut s = format!("{y:.*}", decimals as usize);
+/// A formatted decimal without trailing zeros or a bare sign: `2.50` -> `2.5`, `3.00` -> `3`,
+/// `-0.00` -> `0`.
+fn trim_number(mut s: String) -> String {
     if s.contains('.') {
         while s.ends_with('0') {
             s.pop();
@@ -67,6 +53,14 @@ pub fn format_value(y: f64, span: f64) -> String {
         s = "0".into();
     }
     s
+}
+
+/// A value tick label on an axis spanning `span`: about three significant digits of the span,
+/// trailing zeros dropped (`1000`, `0.25`, `-0.4`), never `1000.0`.
+pub fn format_value(y: f64, span: f64) -> String {
+    let decimals =
+        if span > 0.0 && span.is_finite() { (2 - span.log10().floor() as i64).clamp(0, 6) } else { 3 };
+    trim_number(format!("{y:.*}", decimals as usize))
 }
 
 type Series = Vec<(f64, f64)>;

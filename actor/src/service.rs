@@ -124,6 +124,9 @@ pub fn run(config: &ActorConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> an
 
     let mut pace = None::<Pace>;
     let mut pace_counters = Counters::default();
+    // Steps sent before the learner's present life: a restarted learner counts receipts from 0,
+    // so this actor counts its steps in flight from when it saw that.
+    let (mut sent_before_learner, mut last_received) = (0u64, 0u64);
     let (mut batches, mut finished) = (Vec::new(), Vec::new());
     let mut env_steps = 0u64;
     let mut returns = Vec::new();
@@ -133,11 +136,17 @@ pub fn run(config: &ActorConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> an
             policy.offer(&d.payload, &spec);
         }
         if let Some(p) = newest_pace(&pace_inbox, &mut pace_counters) {
+            let received = p.received_of(config.id);
+            if received < last_received {
+                tracing::info!(actor = config.id, "the learner restarted; counting steps in flight afresh");
+                sent_before_learner = env_steps;
+            }
+            last_received = received;
             pace = Some(p);
         }
         let paused = match &pace {
             None => config.wait_for_learner,
-            Some(p) => p.holds_back(config.id, env_steps),
+            Some(p) => p.holds_back(config.id, env_steps - sent_before_learner),
         };
         if paused {
             rollout.flush_partial(&mut batches);

@@ -55,6 +55,9 @@ pub struct UpConfig {
     /// Continue the run in `run_dir` from its checkpoint (`cemd up --resume`): counters, replay,
     /// evaluation schedule and metrics go on where it was stopped or killed.
     pub resume: bool,
+    /// Dead children are restarted (the learner from its checkpoint); past `max_restarts` deaths
+    /// of one child within `window_s` the run fails.
+    pub restart: crate::supervisor::RestartPolicy,
     pub learner: LearnerConfig,
     pub rate: RateLimiterConfig,
     pub expert: ExpertConfig,
@@ -84,6 +87,7 @@ impl Default for UpConfig {
             stop_at_return: None,
             checkpoint_every: 0,
             resume: false,
+            restart: Default::default(),
             learner: LearnerConfig::default(),
             rate: RateLimiterConfig::default(),
             expert: ExpertConfig::default(),

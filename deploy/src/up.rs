@@ -104,22 +104,25 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     let child_zenoh = ZenohArgs::client_of(&config.router).to_flags();
 
     let exe = std::env::current_exe().context("locating the cemd executable")?;
-    let mut children = Supervisor::default();
-    let start = |children: &mut Supervisor,
-                 kind: &str,
-                 name: &str,
-                 cfg: &dyn erased::Toml|
-     -> anyhow::Result<()> {
+    let mut children = Supervisor::new(config.restart);
+    let component_args = |kind: &str, name: &str, cfg: &dyn erased::Toml| -> anyhow::Result<Vec<String>> {
         let path = config.run_dir.join("components").join(format!("{name}.toml"));
         std::fs::write(&path, cfg.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
         let mut args =
             vec!["component".to_string(), kind.to_string(), "--config".into(), path.display().to_string()];
         args.extend(child_zenoh.iter().cloned());
-        // The learner's matmul threads; every other component is single-threaded by design.
-        let vars =
-            [("RAYON_NUM_THREADS", if kind == "learner" { config.learner_threads } else { 1 }.to_string())];
-        children.spawn(name, &exe, &args, &vars, &config.run_dir.join("logs").join(format!("{name}.log")))
+        Ok(args)
     };
+    let log_of = |name: &str| config.run_dir.join("logs").join(format!("{name}.log"));
+    // The learner's matmul threads; every other component is single-threaded by design.
+    let threads = |kind: &str| {
+        [("RAYON_NUM_THREADS", if kind == "learner" { config.learner_threads } else { 1 }.to_string())]
+    };
+    let start =
+        |children: &mut Supervisor, kind: &str, name: &str, cfg: &dyn erased::Toml| -> anyhow::Result<()> {
+            let args = component_args(kind, name, cfg)?;
+            children.spawn(name, &exe, &args, &threads(kind), &log_of(name))
+        };
     let await_alive = |children: &mut Supervisor, component: Component, count: usize| -> anyhow::Result<()> {
         let key = keys.all_alive(component);
         let deadline = std::time::Instant::now() + STARTUP_TIMEOUT;
@@ -140,7 +143,30 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
             await_alive(&mut children, Component::RewardServer, 1)?;
         }
     }
-    start(&mut children, "learner", "learner", &config.learner_config(horizon))?;
+    // A dead learner comes back from its checkpoint (from scratch if it had none yet).
+    let mut fresh = config.learner_config(horizon);
+    fresh.service.resume = false;
+    let resumed = cemd_learner::service::RunConfig {
+        service: cemd_learner::service::ServiceConfig { resume: true, ..fresh.service.clone() },
+        ..fresh.clone()
+    };
+    let fresh_args = component_args("learner", "learner", &fresh)?;
+    let resume_args = component_args("learner", "learner-resume", &resumed)?;
+    let first = if config.resume { resume_args.clone() } else { fresh_args.clone() };
+    let run_dir = config.run_dir.clone();
+    let restart_args: crate::supervisor::RestartArgs =
+        Box::new(move || match cemd_learner::resume::state(&run_dir) {
+            Ok(RunState::Fresh) => fresh_args.clone(),
+            _ => resume_args.clone(),
+        });
+    children.spawn_restartable(
+        "learner",
+        &exe,
+        &first,
+        &threads("learner"),
+        &log_of("learner"),
+        restart_args,
+    )?;
     await_alive(&mut children, Component::Learner, 1)?;
     for id in 0..config.actors as u32 {
         start(&mut children, "actor", &format!("actor-{id}"), &config.actor_config(id))?;
@@ -173,12 +199,18 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         ));
     });
     bar.finish_and_clear();
+    let restarts = children.restarts();
     children.shutdown(Duration::from_secs(5));
     match ending? {
         Ending::Interrupted => bail!("interrupted"),
         Ending::Finished => {}
     }
-    cemd_learner::service::read_summary(&config.run_dir)
+    // The learner wrote the summary; the restarts are the launcher's to add.
+    let mut summary = cemd_learner::service::read_summary(&config.run_dir)?;
+    summary.restarts = restarts;
+    let path = config.run_dir.join("summary.json");
+    cemd_proto::durable::write_atomic(&path, serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    Ok(summary)
 }
 
 /// Component configs of different types, written the same way.

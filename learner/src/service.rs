@@ -141,6 +141,9 @@ pub struct RunSummary {
     pub best_policy_path: Option<PathBuf>,
     pub best_eval: Option<EvalReport>,
     pub best_at_env_steps: Option<u64>,
+    /// Restarts of each component during the run (the launcher's supervision; empty otherwise).
+    #[serde(default)]
+    pub restarts: std::collections::BTreeMap<String, u64>,
 }
 
 impl RunSummary {
@@ -655,6 +658,7 @@ pub fn run(
         best_policy_path: schedule.best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
         best_at_env_steps: schedule.best.as_ref().map(|b| b.env_steps),
         best_eval: schedule.best.map(|b| b.report),
+        restarts: Default::default(),
     };
     if finished {
         run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
@@ -869,6 +873,7 @@ mod tests {
             best_policy_path: None,
             best_eval: None,
             best_at_env_steps: None,
+            restarts: Default::default(),
         };
         assert_eq!(summary.selected_policy(), std::path::Path::new("run/policy.safetensors"));
         let best = RunSummary { best_policy_path: Some("run/best_policy.safetensors".into()), ..summary };

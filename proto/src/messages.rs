@@ -181,10 +181,16 @@ pub struct Pace {
 }
 
 impl Pace {
+    /// Env steps the learner has received from `actor` (in its present life: a restarted learner
+    /// counts afresh, which is how an actor tells that it restarted).
+    pub fn received_of(&self, actor: u32) -> u64 {
+        self.received_by_actor.iter().find(|(a, _)| *a == actor).map_or(0, |(_, n)| *n)
+    }
+
     /// Whether an actor that has sent `sent` steps in total must pause: the learner's count plus
     /// this actor's steps in flight reach the allowance.
     pub fn holds_back(&self, actor: u32, sent: u64) -> bool {
-        let received = self.received_by_actor.iter().find(|(a, _)| *a == actor).map_or(0, |(_, n)| *n);
+        let received = self.received_of(actor);
         self.env_steps_received.saturating_add(sent.saturating_sub(received)) >= self.env_steps_allowed
     }
 }

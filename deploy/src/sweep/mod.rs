@@ -81,6 +81,9 @@ pub struct SweepRunSummary {
     pub train_wall_s: f64,
     pub updates_per_s: f64,
     pub demos: Option<PathBuf>,
+    /// Component restarts during training (the launcher's supervision), by component.
+    #[serde(default)]
+    pub restarts: std::collections::BTreeMap<String, u64>,
 }
 
 /// The sweep's directories.
@@ -368,6 +371,7 @@ pub fn run_one(
         train_wall_s: trained.wall_s,
         updates_per_s: trained.updates_per_s,
         demos: config.demos.clone(),
+        restarts: trained.restarts.clone(),
     };
     let out = dirs.results_of(spec);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;

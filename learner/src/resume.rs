@@ -110,20 +110,25 @@ pub fn save(
         std::fs::remove_dir_all(&partial).with_context(|| format!("clearing {}", partial.display()))?;
     }
     learner.save_checkpoint(&partial)?;
-    replay.save(&partial.join(REPLAY_FILE))?;
-    let json = serde_json::to_vec_pretty(progress)?;
-    std::fs::write(partial.join(PROGRESS_FILE), json)?;
+    let entry = |name: &str, bytes: &[u8]| ManifestEntry {
+        name: name.into(),
+        bytes: bytes.len() as u64,
+        fnv1a64: cemd_proto::durable::fnv1a64(bytes),
+    };
     let mut files = Vec::new();
-    for name in [crate::checkpoint::NETWORKS_FILE, crate::checkpoint::STATE_FILE, REPLAY_FILE, PROGRESS_FILE]
-    {
+    // The learner's two small files are read back to checksum them; the replay (up to a few
+    // hundred MB) and the progress are checksummed from the bytes written, not read again.
+    for name in [crate::checkpoint::NETWORKS_FILE, crate::checkpoint::STATE_FILE] {
         let path = partial.join(name);
         let bytes = std::fs::read(&path).with_context(|| format!("reading back {}", path.display()))?;
         std::fs::File::open(&path)?.sync_all()?;
-        files.push(ManifestEntry {
-            name: name.into(),
-            bytes: bytes.len() as u64,
-            fnv1a64: cemd_proto::durable::fnv1a64(&bytes),
-        });
+        files.push(entry(name, &bytes));
+    }
+    for (name, bytes) in
+        [(REPLAY_FILE, replay.snapshot()), (PROGRESS_FILE, serde_json::to_vec_pretty(progress)?)]
+    {
+        cemd_proto::durable::write_atomic(&partial.join(name), &bytes)?;
+        files.push(entry(name, &bytes));
     }
     cemd_proto::durable::write_atomic(
         &partial.join(MANIFEST_FILE),

@@ -62,8 +62,12 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Envs { json } => list_envs(json),
         Command::Run(args) => {
+            let config = args.resolve()?;
+            if args.settings.printed(&config)? {
+                return Ok(());
+            }
             let stop = cemd_fabric::stop_flag()?;
-            let steps = cemd_actor::service::run(&args.resolve()?, &args.zenoh, stop)?;
+            let steps = cemd_actor::service::run(&config, &args.zenoh, stop)?;
             tracing::info!(steps, "actor stopped");
             Ok(())
         }

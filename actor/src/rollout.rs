@@ -84,7 +84,6 @@ impl EpisodeAdder {
             stream,
             first_step: 0,
             policy_version: 0,
-            evaluation: false,
             obs_dim: spec.obs_dim as u32,
             act_dim: spec.act_dim as u32,
             observations: Vec::new(),
@@ -204,6 +203,8 @@ pub struct Rollout {
     next_episode: u64,
     rng: ChaCha8Rng,
     action: Vec<f32>,
+    /// Steps whose policy action was not finite, taken at random instead.
+    nonfinite_actions: u64,
 }
 
 impl Rollout {
@@ -226,6 +227,7 @@ impl Rollout {
             next_episode: 0,
             rng,
             action: Vec::new(),
+            nonfinite_actions: 0,
             config,
         };
         for i in 0..rollout.config.num_envs {
@@ -247,6 +249,11 @@ impl Rollout {
 
     pub fn spec(&self) -> &EnvSpec {
         self.slots[0].env.spec()
+    }
+
+    /// Steps so far whose policy gave a non-finite action, each taken at random instead.
+    pub fn nonfinite_actions(&self) -> u64 {
+        self.nonfinite_actions
     }
 
     /// Resets environment `i` into a fresh episode with its own derived seed.
@@ -293,6 +300,13 @@ impl Rollout {
                 &mut self.rng,
                 &mut self.action,
             )?;
+            if policy.is_some() && self.action.iter().any(|a| !a.is_finite()) {
+                // Finite weights can still overflow to a non-finite action (a forged or broken
+                // policy: the learner's guard keeps real ones far from it). The step is taken at
+                // random and counted, rather than ending the actor.
+                select_action(spec, None, 0.0, &slot.obs, &mut self.rng, &mut self.action)?;
+                self.nonfinite_actions += 1;
+            }
             let step = slot.env.step(&self.action)?;
             slot.adder.add(
                 policy_version,

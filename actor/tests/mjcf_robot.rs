@@ -152,3 +152,65 @@ fn models_it_cannot_use_are_refused_with_the_reason() {
     assert!(refusal(&format!("{EXAMPLE}?iterations=0")).contains("positive integer"));
     assert!(refusal("mjcf:").contains("no path"));
 }
+
+/// A policy whose output spans `box_` per dimension, with weights large enough to saturate `tanh`
+/// at either end (a fixed arithmetic pattern).
+fn saturating_policy(
+    obs_dim: usize,
+    box_: &cemd_proto::action_bounds::ActionBox,
+) -> cemd_proto::policy::PolicyNet {
+    let spec = cemd_proto::policy::PolicySpec::with_box(obs_dim, vec![16], box_);
+    let layers = spec
+        .layer_dims()
+        .iter()
+        .enumerate()
+        .map(|(l, &(i, o))| {
+            let w = (0..i * o).map(|k| (((k * 7 + l * 3) % 11) as f32 / 11.0 - 0.45) * 8.0).collect();
+            (w, vec![0.0; o])
+        })
+        .collect();
+    cemd_proto::policy::PolicyNet::from_layers(spec, layers).unwrap()
+}
+
+#[test]
+fn a_one_sided_robots_actions_span_each_motors_own_range() {
+    use cemd_actor::evaluate::run_episode;
+    let name = data("one_sided_ctrlrange.xml");
+    let mut env = make(&name).unwrap();
+    let spec = env.spec().clone();
+    assert_eq!((spec.action_low.clone(), spec.action_high.clone()), (vec![0.0, -3.0], vec![2.0, 1.0]));
+    let box_ =
+        cemd_proto::action_bounds::ActionBox::new(spec.action_low.clone(), spec.action_high.clone()).unwrap();
+    let policy = saturating_policy(spec.obs_dim, &box_);
+    let range_of = |env: &mut dyn cemd_actor::env::Env, policy, noise| {
+        let (mut lowest, mut highest) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for seed in 0..3 {
+            let record = run_episode(env, policy, noise, seed).unwrap();
+            for a in record.actions.chunks_exact(2) {
+                for d in 0..2 {
+                    lowest[d] = lowest[d].min(a[d]);
+                    highest[d] = highest[d].max(a[d]);
+                }
+            }
+        }
+        (lowest, highest)
+    };
+    // The policy deterministic and with exploration noise (times each motor's half range), and
+    // uniform random warm-up actions.
+    for (policy, noise) in [(Some(&policy), 0.0), (Some(&policy), 0.3), (None, 0.0)] {
+        let (lowest, highest) = range_of(env.as_mut(), policy, noise);
+        for d in 0..2 {
+            let (low, high) = (spec.action_low[d], spec.action_high[d]);
+            let what = format!(
+                "motor {d}, policy {}, noise {noise}: [{}, {}]",
+                policy.is_some(),
+                lowest[d],
+                highest[d]
+            );
+            assert!(lowest[d] >= low && highest[d] <= high, "{what} outside [{low}, {high}]");
+            // Both ends of each range are used, not only its overlap with a box symmetric about 0.
+            let quarter = 0.25 * (high - low);
+            assert!(lowest[d] < low + quarter && highest[d] > high - quarter, "{what}");
+        }
+    }
+}

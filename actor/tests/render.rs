@@ -14,7 +14,7 @@ fn scratch(name: &str) -> std::path::PathBuf {
 /// balance PD controller of `fast_tasks.rs` on `[x, vx, cos th, sin th, th_dot]`.
 fn pd_policy() -> PolicyNet {
     let k = [0.05f32, 0.1, 0.0, 3.0, 0.3];
-    let spec = PolicySpec { obs_dim: 5, act_dim: 1, hidden: vec![2], max_action: vec![1.0] };
+    let spec = PolicySpec { hidden: vec![2], ..PolicySpec::new(5, 1) };
     let hidden_weight: Vec<f32> = k.iter().flat_map(|&ki| [ki, -ki]).collect();
     let layers = vec![(hidden_weight, vec![0.0, 0.0]), (vec![1.0, -1.0], vec![0.0])];
     PolicyNet::from_layers(spec, layers).expect("a valid network")
@@ -57,7 +57,7 @@ fn a_policy_file_drives_the_episode() {
 
 #[test]
 fn a_policy_of_the_wrong_shape_is_refused() {
-    let spec = PolicySpec { obs_dim: 3, act_dim: 1, hidden: vec![2], max_action: vec![1.0] };
+    let spec = PolicySpec { hidden: vec![2], ..PolicySpec::new(3, 1) };
     let policy =
         PolicyNet::from_layers(spec, vec![(vec![0.0; 6], vec![0.0; 2]), (vec![0.0; 2], vec![0.0])]).unwrap();
     let mut env = make("inverted-pendulum").unwrap();

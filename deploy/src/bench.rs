@@ -68,7 +68,7 @@ pub fn bench_rewards(args: &BenchRewardsArgs, dir: &Path) -> anyhow::Result<f64>
     let config = ServerConfig {
         run: run.into(),
         demos: demos_path,
-        reward: RewardConfig { horizon: t, ..Default::default() },
+        reward: RewardConfig { horizon: Some(t), ..Default::default() },
         ..Default::default()
     };
     let config_path = dir.join("bench-reward-server.toml");
@@ -100,7 +100,6 @@ pub fn bench_rewards(args: &BenchRewardsArgs, dir: &Path) -> anyhow::Result<f64>
                         stream: StreamId { actor, incarnation: 0, episode },
                         first_step: first as u32,
                         policy_version: 0,
-                        evaluation: false,
                         obs_dim: args.obs as u32,
                         act_dim: args.act as u32,
                         observations: random(&mut rng, steps * args.obs),

@@ -46,6 +46,8 @@ pub enum Command {
     ExpertCard(crate::zoo::ExpertCardArgs),
     /// The embedded Zenoh router on its own (for components on several machines).
     Router(crate::router::RouterArgs),
+    /// One component of a cluster (compose services, several machines), from `cemd up`'s config.
+    Node(crate::node::NodeArgs),
     /// A grid of runs (tasks x methods x seeds) that resumes where it was interrupted.
     Sweep(crate::sweep::SweepArgs),
     /// Tables 1 and 2 and the figures of a sweep's results directory (REPORT.md, PNG, SVG).
@@ -59,77 +61,82 @@ pub enum Command {
     Component(ComponentArgs),
 }
 
-/// Flags that override the config file.
+/// The launcher's settings: an [`UpConfig`] from `--config`, these shorthand flags and `--set`
+/// (`cemd_fabric::settings`: any key, e.g. `--set reward.alpha=5 --set learner.batch_size=512`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunFlags {
-    /// A launcher config (TOML); `--print-config` shows every key with its default.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub settings: cemd_fabric::settings::SettingsArgs,
+    /// `run`.
     #[arg(long)]
     pub run: Option<String>,
+    /// `env`.
     #[arg(long)]
     pub env: Option<String>,
+    /// `actors`.
     #[arg(long)]
     pub actors: Option<usize>,
+    /// `demos`.
     #[arg(long)]
     pub demos: Option<PathBuf>,
-    /// Env steps to learn from.
+    /// `total_env_steps`: env steps to learn from.
     #[arg(long)]
     pub steps: Option<u64>,
+    /// `rate.min_inserts`: TD3's start steps, uniform-random env steps before the first update
+    /// (default: the task's, 25000 for the locomotion robots, 1000 for the fast tasks).
+    #[arg(long)]
+    pub start_steps: Option<u64>,
+    /// `learner.variant`.
     #[arg(long, value_enum)]
     pub variant: Option<Variant>,
+    /// `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// `run_dir`.
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Port of the embedded router on 127.0.0.1.
+    /// `router = "tcp/127.0.0.1:PORT"`: the embedded router's port on 127.0.0.1.
     #[arg(long)]
     pub port: Option<u16>,
-    /// Continue the run in the run directory from its checkpoint (a finished run is left as it is).
+    /// `resume = true`: continue the run in the run directory from its checkpoint (a finished run
+    /// is left as it is).
     #[arg(long)]
     pub resume: bool,
-    /// Print the resolved config and exit.
+    /// `secure = true`: TLS with a certificate per role, passwords and access control, all made
+    /// for this run in `<run_dir>/security/` (the router then listens on `tls/`).
     #[arg(long)]
-    pub print_config: bool,
+    pub secure: bool,
+    /// `zenoh_configs`: the fabric's Zenoh configs from a directory: `router.json5`,
+    /// `learner.json5`, `reward-server.json5`, `actor.json5` (e.g. `deploy/compose/certs.sh
+    /// OUTDIR`'s `OUTDIR/local`).
+    #[arg(long = "zenoh-config", value_name = "DIR")]
+    pub zenoh_configs: Option<PathBuf>,
 }
 
 impl RunFlags {
+    /// `base` (or the `--config` file), the shorthands, then every `--set`.
     pub fn resolve(&self, base: UpConfig) -> anyhow::Result<UpConfig> {
-        let mut c = match &self.config {
-            Some(path) => load_toml(path)?,
-            None => base,
-        };
-        if let Some(v) = &self.run {
-            c.run = v.clone();
-        }
-        if let Some(v) = &self.env {
-            c.env = v.clone();
-        }
-        if let Some(v) = self.actors {
-            c.actors = v;
-        }
-        if let Some(v) = &self.demos {
-            c.demos = Some(v.clone());
-        }
-        if let Some(v) = self.steps {
-            c.total_env_steps = v;
-        }
-        if let Some(v) = self.variant {
-            c.learner.variant = v;
-        }
-        if let Some(v) = self.seed {
-            c.seed = v;
-        }
-        if let Some(v) = &self.run_dir {
-            c.run_dir = v.clone();
-        }
-        if let Some(port) = self.port {
-            c.router = format!("tcp/127.0.0.1:{port}");
-        }
-        if self.resume {
-            c.resume = true;
-        }
-        Ok(c)
+        use cemd_fabric::settings::assign;
+        let shorthands = [
+            self.run.as_ref().map(|v| assign("run", v)),
+            self.env.as_ref().map(|v| assign("env", v)),
+            self.actors.map(|v| assign("actors", v)),
+            self.demos.as_ref().map(|v| assign("demos", v)),
+            self.steps.map(|v| assign("total_env_steps", v)),
+            self.start_steps.map(|v| assign("rate.min_inserts", v)),
+            self.variant.map(|v| assign("learner.variant", v)),
+            self.seed.map(|v| assign("seed", v)),
+            self.run_dir.as_ref().map(|v| assign("run_dir", v)),
+            self.port.map(|port| assign("router", format!("tcp/127.0.0.1:{port}"))),
+            self.resume.then(|| assign("resume", true)),
+            self.secure.then(|| assign("secure", true)),
+            self.zenoh_configs.as_ref().map(|v| assign("zenoh_configs", v)),
+        ];
+        Ok(self.settings.resolve(base, shorthands.into_iter().flatten().collect())?)
+    }
+
+    pub fn print_config(&self) -> bool {
+        self.settings.print_config
     }
 }
 
@@ -191,6 +198,22 @@ pub struct ComponentArgs {
     pub zenoh: ZenohArgs,
 }
 
+/// `--print-config`: the config as TOML, then as comments the keys it leaves to its task with the
+/// task's values (as values they would stay if the file were run with another task).
+pub fn printed_config(config: &UpConfig) -> anyhow::Result<String> {
+    let mut text = toml::to_string(config)?;
+    if let Ok(task) = cemd_actor::envs::make(&config.env) {
+        let left = config.left_to_the_task(task.spec());
+        if !left.is_empty() {
+            text.push_str(&format!("\n# Left to the task `{}` (set them to override):\n", config.env));
+            for key in left {
+                text.push_str(&format!("# {key}\n"));
+            }
+        }
+    }
+    Ok(text)
+}
+
 pub fn run_component(args: &ComponentArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     match args.kind.as_str() {
         "actor" => {
@@ -217,8 +240,8 @@ pub fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Up(args) => {
             let config = args.flags.resolve(UpConfig::default())?;
-            if args.flags.print_config {
-                print!("{}", toml::to_string(&config)?);
+            if args.flags.print_config() {
+                print!("{}", printed_config(&config)?);
                 return Ok(());
             }
             let summary = up(&config, &stop, true)?;
@@ -233,8 +256,8 @@ pub fn main() -> anyhow::Result<()> {
             };
             let mut config = args.flags.resolve(base)?;
             config.learner.reward_source = RewardSource::Env;
-            if args.flags.print_config {
-                print!("{}", toml::to_string(&config)?);
+            if args.flags.print_config() {
+                print!("{}", printed_config(&config)?);
                 return Ok(());
             }
             let summary = up(&config, &stop, true)?;
@@ -297,6 +320,7 @@ pub fn main() -> anyhow::Result<()> {
         }
         Command::Sweep(args) => crate::sweep::run(&args, &stop)?,
         Command::Router(args) => crate::router::run(&args, &stop)?,
+        Command::Node(args) => crate::node::run(&args, stop)?,
         Command::Report(args) => crate::report::run(&args)?,
         Command::Component(args) => run_component(&args, stop)?,
         Command::BenchRewards(args) => {

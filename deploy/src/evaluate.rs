@@ -92,7 +92,7 @@ pub fn evaluate_file(
                 problems.join("; ")
             );
             let expert = ExpertSet::build(&demos, config, seed)?;
-            let reward = RewardConfig { horizon: task.spec().horizon, ..Default::default() };
+            let reward = RewardConfig::default().with_task_horizon(task.spec().horizon);
             Some(ExpertScoring { expert: Arc::new(expert), reward })
         }
         None => None,

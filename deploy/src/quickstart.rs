@@ -1,9 +1,10 @@
 //! `cemd quickstart`: the whole method on a fast task, end to end, on one machine:
-//! 1. train a TD3 expert on the environment's reward (`cemd expert`), from fresh seeds until an
-//!    attempt masters the task;
-//! 2. record 5 deterministic expert episodes as demonstrations;
-//! 3. train CEMD-4 from those demonstrations alone, with 2 actors;
-//! 4. evaluate both on the same episodes and report return, normalized return and true EMD.
+//! 1. the expert: by default the shipped one (`experts/<task>/`: its policy and its 5
+//!    demonstrations); with `--train-expert`, a TD3 expert trained on the environment's reward
+//!    (`cemd expert`) from fresh seeds until an attempt masters the task, and 5 deterministic
+//!    episodes of it recorded as demonstrations;
+//! 2. train CEMD-4 from those demonstrations alone, with 2 actors;
+//! 3. evaluate both on the same episodes and report return, normalized return and true EMD.
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -29,11 +30,21 @@ pub struct QuickstartArgs {
     /// whole quickstart fits in minutes on two cores) or `pendulum-swingup` (needs far more steps).
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
-    /// Env steps of one expert attempt, at most: it ends at the first evaluation that reaches the
+    /// The expert: a directory with `policy.safetensors` and `demos.npz` (default: the shipped
+    /// `experts/<task>/`). Its demonstrations are used as they are when `--demos` asks for as many
+    /// episodes as they hold; otherwise the expert records `--demos` fresh ones.
+    #[arg(long, value_name = "DIR", conflicts_with = "train_expert")]
+    pub expert: Option<PathBuf>,
+    /// Train the expert instead (TD3 on the env reward, `--expert-steps`, `--expert-attempts`):
+    /// the whole pipeline from nothing, a few minutes longer, and on the balance task an attempt
+    /// sometimes fails to master it (BENCHMARKS.md).
+    #[arg(long)]
+    pub train_expert: bool,
+    /// With `--train-expert`: env steps of one expert attempt, at most: it ends at the first evaluation that reaches the
     /// task's reward threshold (inverted-pendulum: 1000, every step balanced).
     #[arg(long, default_value_t = 8_000)]
     pub expert_steps: u64,
-    /// Expert attempts, each from a fresh seed, until one reaches the task's reward threshold;
+    /// With `--train-expert`: expert attempts, each from a fresh seed, until one reaches the task's reward threshold;
     /// the best-evaluated policy of all attempts is the expert. TD3 on the balance task either
     /// masters it within a few thousand env steps (3.5-6.5k in most of our runs) or settles into
     /// a policy that lets the cart drift into the end of the rail, depending on the seed
@@ -92,10 +103,13 @@ pub struct QuickstartSummary {
     pub normalized_return: f64,
     pub emd_exact: f64,
     pub expert_emd_exact: f64,
-    /// Expert attempts made; `expert_run` is the one whose policy is the expert.
+    /// The expert's policy file (the shipped one, or the best of the trained attempts).
+    pub expert_policy: PathBuf,
+    /// Expert attempts made (0: the expert was given); `expert_run` is the one whose policy is
+    /// the expert.
     pub expert_attempts: u64,
     pub demos_path: PathBuf,
-    pub expert_run: PathBuf,
+    pub expert_run: Option<PathBuf>,
     pub agent_run: PathBuf,
     pub wall_s: f64,
 }
@@ -141,29 +155,35 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     agent_learner.check()?;
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
 
-    let (trained, attempts_made) = train_expert(args, spec.reward_threshold, stop)?;
-    let (expert_cfg, expert_run) = (&trained.config, &trained.run);
-
-    eprintln!("[2/4] recording {} expert demonstrations", args.demos);
-    // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
-    let expert_policy = expert_run.selected_policy().to_path_buf();
-    let recorded = record(&args.env, &expert_policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
-    tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
-
+    let expert = if args.train_expert {
+        let (trained, attempts) = train_expert(args, spec.reward_threshold, stop)?;
+        eprintln!("[2/4] recording {} expert demonstrations", args.demos);
+        // The expert is the best-evaluated policy of its run (TD3 on this task oscillates).
+        let policy = trained.run.selected_policy().to_path_buf();
+        let recorded = record(&args.env, &policy, args.demos, args.seed ^ 0xD3, &demos_path)?;
+        tracing::info!(mean_return = recorded.mean_return, "demonstrations recorded");
+        Expert { policy, attempts, trained: Some(trained) }
+    } else {
+        let dir = args.expert.clone().unwrap_or_else(|| PathBuf::from("experts").join(&args.env));
+        let policy = given_expert(args, &dir, &demos_path)?;
+        Expert { policy, attempts: 0, trained: None }
+    };
+    let (phase, phases) = if args.train_expert { (3, 4) } else { (2, 3) };
     eprintln!(
-        "[3/4] training CEMD-4 from the demonstrations with {} actors ({} env steps)",
+        "[{phase}/{phases}] training CEMD-4 from the demonstrations with {} actors ({} env steps)",
         args.actors, args.imitation_steps
     );
     let agent_run = up(&agent_cfg, stop, true)?;
 
-    eprintln!("[4/4] evaluating expert and agent on the same {} episodes", args.eval_episodes);
+    eprintln!("[{phases}/{phases}] evaluating expert and agent on the same {} episodes", args.eval_episodes);
+    let expert_policy = expert.policy.clone();
     let demos = Demonstrations::read_npz(&demos_path)?;
     let scoring = ExpertScoring {
         expert: Arc::new(ExpertSet::build(&demos, &agent_cfg.expert, args.seed)?),
         reward: agent_learner.service.reward,
     };
     let eval_seed = args.seed ^ 0x5EED;
-    let expert = evaluate(
+    let expert_eval = evaluate(
         env.as_mut(),
         &load_policy(&expert_policy)?,
         args.eval_episodes,
@@ -183,39 +203,89 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     )?;
     let summary = QuickstartSummary {
         env: args.env.clone(),
-        expert_return: expert.mean_return,
+        expert_return: expert_eval.mean_return,
         agent_return: agent.mean_return,
-        normalized_return: agent.mean_return / expert.mean_return,
+        normalized_return: agent.mean_return / expert_eval.mean_return,
         emd_exact: agent.mean_emd.unwrap_or(f64::NAN),
-        expert_emd_exact: expert.mean_emd.unwrap_or(f64::NAN),
-        expert_attempts: attempts_made,
+        expert_emd_exact: expert_eval.mean_emd.unwrap_or(f64::NAN),
+        expert_policy,
+        expert_attempts: expert.attempts,
         demos_path,
-        expert_run: expert_cfg.run_dir.clone(),
+        expert_run: expert.trained.as_ref().map(|t| t.config.run_dir.clone()),
         agent_run: agent_cfg.run_dir.clone(),
         wall_s: started.elapsed().as_secs_f64(),
     };
     std::fs::write(args.run_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
-    let curves = vec![
-        Curve {
+    let mut curves = Vec::new();
+    if let Some(trained) = &expert.trained {
+        curves.push(Curve {
             label: format!("TD3 expert (env reward, attempt {})", trained.attempt),
-            points: read_csv_series(&expert_cfg.run_dir.join("metrics.csv"), "eval_return")
+            points: read_csv_series(&trained.config.run_dir.join("metrics.csv"), "eval_return")
                 .map_err(anyhow::Error::msg)?,
-        },
-        Curve {
-            label: "CEMD-4 (5 demonstrations)".into(),
-            points: read_csv_series(&agent_cfg.run_dir.join("metrics.csv"), "eval_return")
-                .map_err(anyhow::Error::msg)?,
-        },
-    ];
+        });
+    }
+    curves.push(Curve {
+        label: format!("CEMD-4 ({} demonstrations)", args.demos),
+        points: read_csv_series(&agent_cfg.run_dir.join("metrics.csv"), "eval_return")
+            .map_err(anyhow::Error::msg)?,
+    });
     let title = format!("cemd quickstart on {}", args.env);
+    let level = if expert.trained.is_some() { "final expert" } else { "shipped expert" };
     compare_returns(
         &curves,
-        Some(("final expert", expert.mean_return)),
+        Some((level, expert_eval.mean_return)),
         &title,
         &args.run_dir.join("quickstart"),
     )
     .map_err(anyhow::Error::msg)?;
     Ok(summary)
+}
+
+/// Where the expert came from.
+struct Expert {
+    policy: PathBuf,
+    /// Attempts trained (0: given).
+    attempts: u64,
+    trained: Option<ExpertAttempt>,
+}
+
+/// Checks a given expert's directory before any training and writes its demonstrations to
+/// `demos_path` (its own, or `--demos` fresh ones when it holds another number); its policy file.
+fn given_expert(
+    args: &QuickstartArgs,
+    dir: &std::path::Path,
+    demos_path: &std::path::Path,
+) -> anyhow::Result<PathBuf> {
+    let policy = dir.join("policy.safetensors");
+    let shipped = dir.join("demos.npz");
+    anyhow::ensure!(
+        policy.is_file() && shipped.is_file(),
+        "no expert in {}: it needs policy.safetensors and demos.npz (run from the repository root for \
+         the shipped experts/, give --expert DIR, or --train-expert)",
+        dir.display()
+    );
+    load_policy(&policy).with_context(|| format!("the expert's policy {}", policy.display()))?;
+    let demos = Demonstrations::read_npz(&shipped)?;
+    let spec = cemd_actor::envs::make(&args.env)?.spec().clone();
+    anyhow::ensure!(
+        (demos.obs_dim, demos.act_dim) == (spec.obs_dim, spec.act_dim),
+        "{} holds demonstrations of another task than {} ({} observation and {} action dimensions, \
+         the task has {} and {})",
+        shipped.display(),
+        args.env,
+        demos.obs_dim,
+        demos.act_dim,
+        spec.obs_dim,
+        spec.act_dim
+    );
+    if demos.num_episodes() == args.demos {
+        eprintln!("[1/3] the expert: {} and its {} demonstrations", policy.display(), args.demos);
+        std::fs::copy(&shipped, demos_path).with_context(|| format!("copying {}", shipped.display()))?;
+    } else {
+        eprintln!("[1/3] the expert {}: recording {} demonstrations", policy.display(), args.demos);
+        record(&args.env, &policy, args.demos, args.seed ^ 0xD3, demos_path)?;
+    }
+    Ok(policy)
 }
 
 /// The expert attempt whose policy is the expert.

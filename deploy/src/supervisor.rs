@@ -125,6 +125,11 @@ impl Supervisor {
         self.children.iter().find(|c| c.name == name).map(|c| c.process.id())
     }
 
+    /// Every child's name and process id (a dead one waiting for its restart keeps its old id).
+    pub fn pids(&self) -> Vec<(String, u32)> {
+        self.children.iter().map(|c| (c.name.clone(), c.process.id())).collect()
+    }
+
     fn start(
         name: &str,
         program: &Path,
@@ -180,7 +185,12 @@ impl Supervisor {
     /// Polls until child `main` exits successfully or `stop` is set. Any other exit of a
     /// long-running component is a death: the child is restarted after its backoff, or, past the
     /// policy's restarts within its window, the run fails. `tick` runs between polls.
-    pub fn watch(&mut self, main: &str, stop: &AtomicBool, mut tick: impl FnMut()) -> anyhow::Result<Ending> {
+    pub fn watch(
+        &mut self,
+        main: &str,
+        stop: &AtomicBool,
+        mut tick: impl FnMut(&Supervisor),
+    ) -> anyhow::Result<Ending> {
         let policy = self.policy;
         loop {
             if stop.load(Ordering::Relaxed) {
@@ -221,7 +231,7 @@ impl Supervisor {
                 child.deaths.push(Instant::now());
                 child.respawn_at = Some(Instant::now() + backoff);
             }
-            tick();
+            tick(self);
             std::thread::sleep(Duration::from_millis(100));
         }
     }

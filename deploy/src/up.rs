@@ -58,6 +58,73 @@ impl Progress {
     }
 }
 
+/// How the launcher and its children join Zenoh.
+struct Fabric {
+    /// The launcher's own session: the embedded router, or a client of an existing one.
+    launcher: ZenohArgs,
+    /// Each component's options, by kind (`actor`, `reward-server`, `learner`).
+    children: std::collections::BTreeMap<&'static str, ZenohArgs>,
+}
+
+impl Fabric {
+    fn of(config: &UpConfig) -> anyhow::Result<Fabric> {
+        let kinds = ["actor", "reward-server", "learner"];
+        let secured = match (&config.zenoh_configs, config.secure) {
+            (Some(_), true) => bail!("`secure` and `zenoh_configs` exclude each other: pick one"),
+            (Some(dir), false) => Some(crate::security::Configs::from_dir(dir)?),
+            (None, true) => {
+                let endpoint = tls_endpoint(&config.router)?;
+                let host = endpoint.trim_start_matches("tls/").rsplit_once(':').map(|(h, _)| h).unwrap_or("");
+                let names = [host, "localhost", "127.0.0.1"];
+                let dir = config.run_dir.join("security");
+                Some(crate::security::generate(&dir, &names, &endpoint, &endpoint, None)?.configs)
+            }
+            (None, false) => None,
+        };
+        let Some(configs) = secured else {
+            let launcher = if config.embedded_router {
+                ZenohArgs {
+                    listen: vec![config.router.clone()],
+                    mode: Some("router".into()),
+                    ..Default::default()
+                }
+            } else {
+                ZenohArgs::client_of(&config.router)
+            };
+            let child = ZenohArgs::client_of(&config.router);
+            return Ok(Fabric { launcher, children: kinds.map(|k| (k, child.clone())).into() });
+        };
+        anyhow::ensure!(
+            config.embedded_router,
+            "a secured run joins an existing router through files: start the components by hand or with \
+             `cemd node` (`embedded_router = false` is not supported with `secure`/`zenoh_configs`)"
+        );
+        // The files say everything (endpoints, mode, TLS, credentials); the flags add nothing.
+        let launcher = ZenohArgs { zenoh_config: Some(configs.router.clone()), ..Default::default() };
+        let mut children = std::collections::BTreeMap::new();
+        for kind in kinds {
+            let role = crate::security::Role::of_component(kind)?;
+            children.insert(
+                kind,
+                ZenohArgs { zenoh_config: Some(configs.of(role)?.to_path_buf()), ..Default::default() },
+            );
+        }
+        Ok(Fabric { launcher, children })
+    }
+
+    fn child(&self, kind: &str) -> anyhow::Result<&ZenohArgs> {
+        self.children.get(kind).with_context(|| format!("no fabric options for component `{kind}`"))
+    }
+}
+
+/// `tcp/host:port` (or already `tls/host:port`) as the TLS endpoint of a secured router.
+fn tls_endpoint(router: &str) -> anyhow::Result<String> {
+    match router.split_once('/') {
+        Some(("tcp" | "tls", rest)) => Ok(format!("tls/{rest}")),
+        _ => bail!("router endpoint `{router}`: a secured run needs tcp/host:port or tls/host:port"),
+    }
+}
+
 /// Runs `config` to the end (or until `stop`), returning the learner's summary.
 pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::Result<RunSummary> {
     // Refuse what can be refused before anything starts.
@@ -66,8 +133,10 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     anyhow::ensure!(config.learner_threads >= 1, "learner_threads must be at least 1");
     let env = cemd_actor::envs::make(&config.env)?;
     let horizon = env.spec().horizon;
+    // From here on (and in `cemd.toml`) the task's settings where the config leaves them unset.
+    let config = &config.for_task(env.spec());
     config.learner_config(horizon).check()?;
-    if config.uses_reward_server() {
+    if config.imitates() {
         let Some(demos) = &config.demos else {
             bail!("the emd reward source needs demonstrations: set `demos` (or --demos)");
         };
@@ -93,15 +162,11 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     }
     write_toml(&config.run_dir.join("cemd.toml"), config)?;
 
-    // The fabric: an embedded router, or a client of an existing one.
-    let router_args = if config.embedded_router {
-        ZenohArgs { listen: vec![config.router.clone()], mode: Some("router".into()), ..Default::default() }
-    } else {
-        ZenohArgs::client_of(&config.router)
-    };
-    let session = open_session(&router_args).context("starting the Zenoh router")?;
+    // The fabric: an embedded router, or a client of an existing one; secured, each child joins
+    // with its role's config.
+    let fabric = Fabric::of(config)?;
+    let session = open_session(&fabric.launcher).context("starting the Zenoh router")?;
     let metrics = Inbox::subscribe(&session, &keys.all_metrics())?;
-    let child_zenoh = ZenohArgs::client_of(&config.router).to_flags();
 
     let exe = std::env::current_exe().context("locating the cemd executable")?;
     let mut children = Supervisor::new(config.restart);
@@ -110,7 +175,7 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         std::fs::write(&path, cfg.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
         let mut args =
             vec!["component".to_string(), kind.to_string(), "--config".into(), path.display().to_string()];
-        args.extend(child_zenoh.iter().cloned());
+        args.extend(fabric.child(kind)?.to_flags());
         Ok(args)
     };
     let log_of = |name: &str| config.run_dir.join("logs").join(format!("{name}.log"));
@@ -168,7 +233,7 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         restart_args,
     )?;
     await_alive(&mut children, Component::Learner, 1)?;
-    for id in 0..config.actors as u32 {
+    for id in 0..config.actor_processes() as u32 {
         start(&mut children, "actor", &format!("actor-{id}"), &config.actor_config(id))?;
     }
 
@@ -185,9 +250,17 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
     }
     let mut progress = Progress::default();
     let started = std::time::Instant::now();
-    let ending = children.watch("learner", stop, || {
+    let mut rss = (config.rss_every_s > 0.0)
+        .then(|| crate::rss::RssLog::create(&config.run_dir.join("rss.csv"), config.rss_every_s))
+        .transpose()?;
+    let ending = children.watch("learner", stop, |children| {
         while let Some(d) = metrics.try_recv() {
             progress.absorb(&d.payload);
+        }
+        let failed = rss.as_mut().and_then(|log| log.sample(&children.pids(), progress.env_steps).err());
+        if let Some(e) = failed {
+            tracing::warn!(error = %e, "cannot write rss.csv; memory sampling stops");
+            rss = None;
         }
         bar.set_position(progress.env_steps.min(config.total_env_steps));
         let rate = progress.updates as f64 / started.elapsed().as_secs_f64().max(1e-9);

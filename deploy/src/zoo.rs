@@ -23,7 +23,7 @@ use cemd_actor::evaluate::record_demonstrations;
 use cemd_actor::render;
 use cemd_actor::rollout::derive_seed;
 use cemd_learner::rate_limiter::RateLimiterConfig;
-use cemd_learner::{LearnerConfig, RewardSource};
+use cemd_learner::LearnerConfig;
 use cemd_proto::demos::Demonstrations;
 use serde::{Deserialize, Serialize};
 
@@ -165,6 +165,8 @@ pub fn write_expert_dir(req: &ExpertDirRequest) -> anyhow::Result<ExpertCard> {
     let mut env = cemd_actor::envs::make(&req.task)?;
     let spec = env.spec().clone();
     net.check_fits(spec.obs_dim, spec.act_dim).with_context(|| format!("policy {}", req.policy.display()))?;
+    // The card records what the run used: the task's settings where the config left them unset.
+    let config = config.for_task(&spec);
 
     std::fs::create_dir_all(&req.out).with_context(|| format!("creating {}", req.out.display()))?;
     let policy = req.out.join(POLICY);
@@ -230,15 +232,9 @@ pub fn write_expert_dir(req: &ExpertDirRequest) -> anyhow::Result<ExpertCard> {
     Ok(card)
 }
 
-/// `td3` for an expert (the env's reward); the CEMD variant's name for an imitator.
+/// `td3` for an expert (the env's reward); the variant's name (a CEMD preset, a baseline) for an imitator.
 fn algorithm(learner: &LearnerConfig) -> String {
-    match learner.reward_source {
-        RewardSource::Env => "td3".into(),
-        RewardSource::Emd => serde_json::to_value(learner.variant)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_else(|| "cemd".into()),
-    }
+    learner.method_name().into()
 }
 
 /// One figure of the card against what the files give now.

@@ -19,6 +19,35 @@ fn print_config_shows_every_default_as_valid_toml() {
 }
 
 #[test]
+fn print_config_leaves_the_tasks_settings_to_the_task_and_a_flag_or_file_value_wins() {
+    let printed = |args: &[&str]| {
+        let out = cemd(&[&["up", "--print-config"], args].concat());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8(out.stdout).unwrap();
+        let config: cemd::config::UpConfig = toml::from_str(&text).unwrap();
+        (text, config)
+    };
+    let (text, config) = printed(&["--env", "hopper"]);
+    assert_eq!((config.rate.min_inserts, config.reward.horizon), (None, None), "{text}");
+    assert!(
+        text.contains("# rate.min_inserts = 25000") && text.contains("# reward.horizon = 1000"),
+        "{text}"
+    );
+    let (text, _) = printed(&["--env", "pendulum-swingup"]);
+    assert!(text.contains("# rate.min_inserts = 1000") && text.contains("# reward.horizon = 250"), "{text}");
+    let (text, config) = printed(&["--env", "hopper", "--start-steps", "5000"]);
+    assert_eq!(config.rate.min_inserts, Some(5000), "{text}");
+    assert!(!text.contains("# rate.min_inserts"), "{text}");
+
+    // A value in the file stands whatever the task.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("run.toml");
+    std::fs::write(&file, "[rate]\nmin_inserts = 3000\n").unwrap();
+    let (_, config) = printed(&["--config", file.to_str().unwrap(), "--env", "walker2d"]);
+    assert_eq!(config.rate.min_inserts, Some(3000));
+}
+
+#[test]
 fn bad_inputs_are_refused_before_anything_starts() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.toml");

@@ -20,7 +20,7 @@ fn cemd(args: &[&str]) -> std::process::Output {
 
 /// A small random policy for the task (its episodes end within a few dozen steps).
 fn random_policy(dir: &Path, seed: u64) -> (PathBuf, PolicyNet) {
-    let spec = PolicySpec { obs_dim: 5, act_dim: 1, hidden: vec![8], max_action: vec![1.0] };
+    let spec = PolicySpec { hidden: vec![8], ..PolicySpec::new(5, 1) };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let layers = spec
         .layer_dims()

@@ -1,10 +1,14 @@
-//! `cemd-learner bench`: full CEMD updates per second on random replay data.
+//! `cemd-learner bench`: full learner updates per second (CEMD or a baseline) on random replay
+//! data; a baseline's expert transitions are random demonstrations' (5 episodes of 1000 steps,
+//! every 20th step, as the expert set picks them).
 
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::methods::expert::{ExpertTransitions, Selection};
+use crate::methods::Objective;
 use crate::{Learner, LearnerConfig, LearnerError, ReplayBuffer, Transition, Variant};
 
 /// What to measure.
@@ -19,6 +23,12 @@ pub struct BenchOptions {
     /// Transitions of random data in replay (episodes of 1000 steps, so n-step chains exist).
     pub replay_size: usize,
     pub seed: u64,
+    /// Start from a trained learner's networks and Adam moments (a run's `checkpoint/`) instead of
+    /// fresh ones: its dimensions and variant replace the options'. Trained moments hold
+    /// subnormals that fresh ones do not ([`crate::denormals`]).
+    pub checkpoint: Option<std::path::PathBuf>,
+    /// Leave subnormal floats to the CPU's slow path (to measure what flushing them is worth).
+    pub keep_denormals: bool,
 }
 
 /// The measurement.
@@ -29,6 +39,28 @@ pub struct BenchReport {
     pub updates_per_s: f64,
     /// CPU seconds the timed updates used (all threads), where the OS reports it.
     pub cpu_seconds: Option<f64>,
+    /// Rows per update (BC's minibatch is its own).
+    pub batch_size: usize,
+}
+
+/// Random demonstrations' transitions: `episodes` of `steps` steps, every `subsample`-th step.
+pub fn random_expert(
+    episodes: usize,
+    steps: usize,
+    subsample: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    seed: u64,
+) -> Result<ExpertTransitions, LearnerError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xE4);
+    let n = episodes * steps;
+    let obs: Vec<f32> = (0..n * obs_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let actions: Vec<f32> = (0..n * act_dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let ends = (1..=episodes).map(|e| e * steps).collect();
+    let demos = cemd_proto::demos::Demonstrations::new(obs_dim, act_dim, obs, actions, ends, None)
+        .map_err(|e| LearnerError::Shape(e.to_string()))?;
+    let selection = Selection { episodes: (0..episodes).map(|e| (e, e % subsample)).collect(), subsample };
+    ExpertTransitions::build(&demos, &selection, steps)
 }
 
 /// Fills a replay buffer with `size` random transitions in episodes of 1000 steps.
@@ -65,9 +97,24 @@ pub fn random_replay(
 
 /// Times `updates` learner updates (after `warmup` untimed ones).
 pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
+    if opts.keep_denormals {
+        crate::denormals::keep_denormals();
+    }
     let cfg = LearnerConfig { variant: opts.variant, seed: opts.seed, ..LearnerConfig::default() };
-    let replay = random_replay(opts.replay_size, opts.obs_dim, opts.act_dim, opts.seed)?;
-    let mut learner = Learner::new(&cfg, opts.obs_dim, opts.act_dim)?;
+    let mut learner = match &opts.checkpoint {
+        Some(dir) => Learner::load_checkpoint(dir)?,
+        None => Learner::new(&cfg, opts.obs_dim, opts.act_dim)?,
+    };
+    let (obs_dim, act_dim) = (learner.obs_dim(), learner.act_dim());
+    let replay = random_replay(opts.replay_size, obs_dim, act_dim, opts.seed)?;
+    if learner.method().needs_expert() {
+        learner.set_expert_transitions(random_expert(5, 1000, 20, obs_dim, act_dim, opts.seed)?)?;
+    }
+    let batch_size = if learner.method().objective() == Objective::Regression {
+        cfg.bc.batch_size
+    } else {
+        cfg.batch_size
+    };
     for _ in 0..opts.warmup {
         learner.update(&replay)?;
     }
@@ -83,6 +130,7 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
         seconds,
         updates_per_s: opts.updates as f64 / seconds,
         cpu_seconds,
+        batch_size,
     })
 }
 

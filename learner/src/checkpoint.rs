@@ -29,8 +29,14 @@ struct CheckpointState {
     obs_dim: usize,
     act_dim: usize,
     num_updates: u64,
+    /// Absent from checkpoints of builds before the update guard.
+    #[serde(default)]
+    skipped_updates: u64,
     actor_adam_step: u64,
     critic_adam_step: u64,
+    /// DAC's discriminator Adam step (absent for every other method).
+    #[serde(default)]
+    dac_adam_step: Option<u64>,
     rng: ChaCha8Rng,
 }
 
@@ -43,6 +49,40 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnerError> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;
     std::fs::rename(&tmp, path).map_err(io_err(path))
+}
+
+/// The largest minibatch a checkpoint may name (a million transitions: beyond any run).
+const MAX_BATCH_SIZE: usize = 1 << 20;
+
+/// Refuses a state whose networks (online, target and two Adam moments of each parameter, f32)
+/// would take more than the `networks_bytes` of its networks file, or whose batch is absurd.
+fn check_sizes(state: &CheckpointState, networks_bytes: usize) -> Result<(), String> {
+    let (obs, act) = (state.obs_dim, state.act_dim);
+    let params = |dims: &[usize], groups: usize| -> Option<usize> {
+        dims.windows(2)
+            .try_fold(0usize, |n, w| n.checked_add(w[0].checked_mul(w[1])?.checked_add(w[1])?))?
+            .checked_mul(groups)
+    };
+    let cfg = &state.config;
+    let actor: Vec<usize> = [&[obs][..], &cfg.actor_hidden[..], &[act][..]].concat();
+    let critic = obs.checked_add(act).map(|input| [&[input][..], &cfg.critic_hidden[..], &[1][..]].concat());
+    let bytes = params(&actor, 1)
+        .zip(critic.and_then(|c| params(&c, 2)))
+        .and_then(|(a, c)| a.checked_add(c)?.checked_mul(4 * 4));
+    match bytes {
+        Some(b) if b <= networks_bytes => {}
+        _ => {
+            return Err(format!(
+            "networks of obs {obs}, act {act}, actor {:?}, critic {:?} do not fit in the {networks_bytes} \
+                 bytes of {NETWORKS_FILE}",
+            cfg.actor_hidden, cfg.critic_hidden
+        ))
+        }
+    }
+    if cfg.batch_size > MAX_BATCH_SIZE {
+        return Err(format!("batch_size {} is beyond {MAX_BATCH_SIZE}", cfg.batch_size));
+    }
+    Ok(())
 }
 
 impl Learner {
@@ -74,6 +114,14 @@ impl Learner {
                 );
             }
         }
+        if let Some(dac) = &self.dac {
+            let params = dac.disc.layers.iter().flat_map(|(w, b)| [w, b]);
+            for (k, (p, (m, v))) in params.zip(dac.adam.m.iter().zip(&dac.adam.v)).enumerate() {
+                tensors.insert(format!("dac.param.{k}"), p.clone());
+                tensors.insert(format!("adam.dac.m.{k}"), Tensor::from_slice(m, p.shape(), &Device::Cpu)?);
+                tensors.insert(format!("adam.dac.v.{k}"), Tensor::from_slice(v, p.shape(), &Device::Cpu)?);
+            }
+        }
         let tmp = dir.join(format!("{NETWORKS_FILE}.tmp"));
         candle_core::safetensors::save(&tensors, &tmp)?;
         std::fs::rename(&tmp, dir.join(NETWORKS_FILE)).map_err(io_err(dir))?;
@@ -84,8 +132,10 @@ impl Learner {
             obs_dim: self.obs_dim,
             act_dim: self.act_dim,
             num_updates: self.num_updates,
+            skipped_updates: self.skipped_updates,
             actor_adam_step: self.actor_opt.step,
             critic_adam_step: self.critic_opt.step,
+            dac_adam_step: self.dac.as_ref().map(|d| d.adam.step),
             rng: self.rng.clone(),
         };
         let json = serde_json::to_vec_pretty(&state).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
@@ -104,9 +154,13 @@ impl Learner {
                 state.format_version
             )));
         }
-        let mut learner = Learner::new(&state.config, state.obs_dim, state.act_dim)?;
         let nets_path = dir.join(NETWORKS_FILE);
         let bytes = std::fs::read(&nets_path).map_err(io_err(&nets_path))?;
+        // The sizes come from the networks file, not from numbers in the JSON: a state whose
+        // networks could not be in the file beside it is refused before anything is allocated.
+        check_sizes(&state, bytes.len())
+            .map_err(|reason| LearnerError::Checkpoint(format!("{}: {reason}", state_path.display())))?;
+        let mut learner = Learner::new(&state.config, state.obs_dim, state.act_dim)?;
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
         let get = |name: &str, like: &Tensor| -> Result<Tensor, LearnerError> {
             let t = tensors.get(name).ok_or_else(|| {
@@ -151,9 +205,28 @@ impl Learner {
                 *v = get(&format!("adam.{prefix}.v.{name}"), p)?.flatten_all()?.to_vec1::<f32>()?;
             }
         }
+        if let Some(dac) = &mut learner.dac {
+            let mut layers = Vec::with_capacity(dac.disc.layers.len());
+            for (l, (w, b)) in dac.disc.layers.iter().enumerate() {
+                layers.push((
+                    get(&format!("dac.param.{}", 2 * l), w)?,
+                    get(&format!("dac.param.{}", 2 * l + 1), b)?,
+                ));
+            }
+            dac.disc.layers = layers;
+            let params: Vec<&Tensor> = dac.disc.layers.iter().flat_map(|(w, b)| [w, b]).collect();
+            for (k, p) in params.into_iter().enumerate() {
+                dac.adam.m[k] = get(&format!("adam.dac.m.{k}"), p)?.flatten_all()?.to_vec1::<f32>()?;
+                dac.adam.v[k] = get(&format!("adam.dac.v.{k}"), p)?.flatten_all()?.to_vec1::<f32>()?;
+            }
+            dac.adam.step = state.dac_adam_step.ok_or_else(|| {
+                LearnerError::Checkpoint(format!("{}: no DAC discriminator state", state_path.display()))
+            })?;
+        }
         learner.actor_opt.step = state.actor_adam_step;
         learner.critic_opt.step = state.critic_adam_step;
         learner.num_updates = state.num_updates;
+        learner.skipped_updates = state.skipped_updates;
         learner.rng = state.rng;
         Ok(learner)
     }

@@ -1,10 +1,13 @@
 //! Every hyperparameter of the learner in one documented struct (serde, so a TOML file can set it).
 
+use cemd_proto::action_bounds::ActionBounds;
 use serde::{Deserialize, Serialize};
 
-/// The loss variant: presets from the paper, or free weights.
+/// The method: a CEMD loss preset from the paper, free CEMD weights, or one of the paper's
+/// baselines (`crate::methods`), each of which takes its reward from its own rule instead of the
+/// reward server.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Variant {
     /// `L_g` only: TD3 on the greedy-coupling reward (PWIL).
     Cemd1,
@@ -16,13 +19,59 @@ pub enum Variant {
     Cemd4,
     /// `L_g + lambda_ub L_gUB + lambda_lb L_LB` with the config's `lambda_ub`, `lambda_lb`, `n_step`.
     Custom,
+    /// Behavioural cloning on the expert set's (s, a) pairs (5 x 50 subsampled by default): no
+    /// environment interaction, `crate::methods::bc`.
+    Bc,
+    /// Behavioural cloning on every step of the demonstrations (`expert.subsample` not applied).
+    BcFull,
+    /// SQIL on TD3: half agent replay with reward 0, half expert transitions with reward 1,
+    /// `crate::methods::sqil`.
+    Sqil,
+    /// AdRIL on TD3: rewards from per-transition tags, expert transitions in the same pool,
+    /// `crate::methods::adril`.
+    Adril,
+    /// AdRIL with SQIL's 50/50 minibatches.
+    AdrilBalanced,
+    /// DAC on TD3: absorbing states, reward the logit of a discriminator trained with a gradient
+    /// penalty, `crate::methods::dac`.
+    Dac,
+}
+
+impl Variant {
+    /// A CEMD loss (preset or custom): its TD rewards are the reward server's EMD rewards.
+    pub fn is_cemd(self) -> bool {
+        matches!(self, Variant::Cemd1 | Variant::Cemd2 | Variant::Cemd3 | Variant::Cemd4 | Variant::Custom)
+    }
+
+    /// Learns from the demonstrations alone, without any environment step (BC).
+    pub fn is_offline(self) -> bool {
+        matches!(self, Variant::Bc | Variant::BcFull)
+    }
+
+    /// The name in configs, plans and result directories (`cemd4`, `adril-balanced`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Cemd1 => "cemd1",
+            Variant::Cemd2 => "cemd2",
+            Variant::Cemd3 => "cemd3",
+            Variant::Cemd4 => "cemd4",
+            Variant::Custom => "custom",
+            Variant::Bc => "bc",
+            Variant::BcFull => "bc-full",
+            Variant::Sqil => "sqil",
+            Variant::Adril => "adril",
+            Variant::AdrilBalanced => "adril-balanced",
+            Variant::Dac => "dac",
+        }
+    }
 }
 
 /// Which reward the TD targets use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum RewardSource {
-    /// The EMD rewards `r_g` / `r_UB` of the reward server, weighted by the variant.
+    /// Imitation of the demonstrations, as the variant says: the EMD rewards `r_g` / `r_UB` of the
+    /// reward server for a CEMD variant, the method's own rule for a baseline (`crate::methods`).
     Emd,
     /// Plain TD3 on the environment's reward (for training experts): the variant is ignored and
     /// both extra loss weights are zero.
@@ -52,8 +101,12 @@ pub struct LearnerConfig {
     pub actor_hidden: Vec<usize>,
     /// Hidden widths of each of the twin critics.
     pub critic_hidden: Vec<usize>,
-    /// Action bound: the actor outputs `max_action * tanh(..)`; the noise scales with it.
-    pub max_action: f32,
+    /// The task's action box (the learner service sets it from the task): a number m for
+    /// `[-m, m]` in every dimension (TD3's `max_action`, the key's former name, still read), or
+    /// `{ low = [..], high = [..] }` per dimension. The actor outputs `center + half_range * tanh(..)`
+    /// per dimension; target smoothing noise scales with each half range and is clamped to the box.
+    #[serde(alias = "max_action")]
+    pub action_bounds: ActionBounds,
     /// Adam learning rate of the actor.
     pub actor_lr: f32,
     /// Adam learning rate of the critics.
@@ -68,9 +121,9 @@ pub struct LearnerConfig {
     pub gamma: f32,
     /// Polyak rate of the target networks.
     pub tau: f32,
-    /// Std of the target policy smoothing noise, times `max_action`.
+    /// Std of the target policy smoothing noise, times each action dimension's half range.
     pub policy_noise: f32,
-    /// Clip of that noise, times `max_action`.
+    /// Clip of that noise, times each action dimension's half range.
     pub noise_clip: f32,
     /// Actor and target updates happen every `policy_delay` critic updates.
     pub policy_delay: u64,
@@ -84,6 +137,22 @@ pub struct LearnerConfig {
     pub lambda_lb: f32,
     /// Horizon of the lower-bound target (variant `custom` only).
     pub n_step: usize,
+    /// An update whose critic loss, or actor loss in magnitude, is not finite or above this is
+    /// skipped and counted (`skipped_updates`), leaving weights and Adam moments as they were
+    /// (default 1e10). Healthy training stays many orders below: the benchmark runs' critic losses
+    /// average under 20 and their actor losses under 500 in magnitude.
+    pub max_loss: f32,
+    /// Likewise for the gradient norm of a step, over all parameters of its networks (default 1e10).
+    pub max_grad_norm: f32,
+    /// This many skipped updates in a row stop the learner with an error (default 100): the
+    /// weights would never move again, and the last checkpoint holds the last good ones.
+    pub max_skipped_in_a_row: u64,
+    /// Behavioural cloning (variants `bc`, `bc-full`).
+    pub bc: crate::methods::bc::BcConfig,
+    /// AdRIL (variants `adril`, `adril-balanced`).
+    pub adril: crate::methods::adril::AdrilConfig,
+    /// DAC (variant `dac`).
+    pub dac: crate::methods::dac::DacConfig,
 }
 
 impl Default for LearnerConfig {
@@ -94,7 +163,7 @@ impl Default for LearnerConfig {
             batch_size: 256,
             actor_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
-            max_action: 1.0,
+            action_bounds: ActionBounds::Symmetric(1.0),
             actor_lr: 3e-4,
             critic_lr: 3e-4,
             adam_beta1: 0.9,
@@ -110,6 +179,12 @@ impl Default for LearnerConfig {
             lambda_ub: 0.0,
             lambda_lb: 0.0,
             n_step: 6,
+            max_loss: 1e10,
+            max_grad_norm: 1e10,
+            max_skipped_in_a_row: 100,
+            bc: Default::default(),
+            adril: Default::default(),
+            dac: Default::default(),
         }
     }
 }
@@ -131,7 +206,32 @@ impl LearnerConfig {
         Ok(cfg)
     }
 
-    /// The loss weights the variant and reward source resolve to (REFERENCE.md section 1 table).
+    /// The TD rewards are the reward server's (a CEMD variant on the `emd` source): the learner
+    /// takes rewarded batches and a reward server must run. Otherwise it takes the actors' plain
+    /// transitions (an expert's env reward, or a baseline's own reward rule).
+    pub fn uses_reward_server(&self) -> bool {
+        self.reward_source == RewardSource::Emd && self.variant.is_cemd()
+    }
+
+    /// The method that draws minibatches and sets their rewards (`crate::methods`): the variant,
+    /// unless the reward source is the environment's (then plain TD3, whatever the variant).
+    pub fn effective_variant(&self) -> Variant {
+        match self.reward_source {
+            RewardSource::Env => Variant::Cemd1,
+            RewardSource::Emd => self.variant,
+        }
+    }
+
+    /// The name of what this config trains: `td3` on the env's reward, else the variant's name.
+    pub fn method_name(&self) -> &'static str {
+        match self.reward_source {
+            RewardSource::Env => "td3",
+            RewardSource::Emd => self.variant.name(),
+        }
+    }
+
+    /// The loss weights the variant and reward source resolve to (REFERENCE.md section 1 table);
+    /// a baseline's TD3 loss is `L_g` alone on the method's reward.
     pub fn loss_weights(&self) -> LossWeights {
         let (lambda_ub, lambda_lb, n_step) = match (self.reward_source, self.variant) {
             (RewardSource::Env, _) => (0.0, 0.0, 1),
@@ -140,6 +240,15 @@ impl LearnerConfig {
             (_, Variant::Cemd3) => (0.0, 0.3, 6),
             (_, Variant::Cemd4) => (0.15, 0.15, 6),
             (_, Variant::Custom) => (self.lambda_ub, self.lambda_lb, self.n_step),
+            (
+                _,
+                Variant::Bc
+                | Variant::BcFull
+                | Variant::Sqil
+                | Variant::Adril
+                | Variant::AdrilBalanced
+                | Variant::Dac,
+            ) => (0.0, 0.0, 1),
         };
         LossWeights { lambda_ub, lambda_lb, n_step }
     }
@@ -164,11 +273,15 @@ impl LearnerConfig {
         if self.policy_delay == 0 {
             return bad("policy_delay must be at least 1".into());
         }
+        if self.max_skipped_in_a_row == 0 {
+            return bad("max_skipped_in_a_row must be at least 1".into());
+        }
         let positive = [
-            ("max_action", self.max_action),
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
             ("adam_eps", self.adam_eps),
+            ("max_loss", self.max_loss),
+            ("max_grad_norm", self.max_grad_norm),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -186,6 +299,14 @@ impl LearnerConfig {
                 return bad(format!("{name} must lie in [0, 1], got {v}"));
             }
         }
+        // The dimension is the task's (checked by `Learner::new`); here the bounds themselves.
+        let dims = match &self.action_bounds {
+            ActionBounds::Symmetric(_) => 1,
+            ActionBounds::PerDimension { low, .. } => low.len(),
+        };
+        if let Err(e) = self.action_bounds.to_box(dims) {
+            return bad(format!("action_bounds: {e}"));
+        }
         if !(self.policy_noise >= 0.0 && self.noise_clip >= 0.0) {
             return bad("policy_noise and noise_clip must be non-negative".into());
         }
@@ -196,73 +317,32 @@ impl LearnerConfig {
         if w.n_step == 0 {
             return bad("n_step must be at least 1".into());
         }
+        self.bc.validate().map_err(ConfigError::Invalid)?;
+        self.adril.validate().map_err(ConfigError::Invalid)?;
+        self.dac.validate().map_err(ConfigError::Invalid)?;
         Ok(())
     }
 }
 
-/// Command-line settings of the learner: an optional TOML file, then per-field overrides.
-/// Flatten it into a subcommand with `#[command(flatten)]`.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct ConfigArgs {
-    /// TOML file with any [`LearnerConfig`] fields (the rest keep their defaults).
-    #[arg(long = "learner-config")]
-    pub config_file: Option<std::path::PathBuf>,
-    #[arg(long)]
-    pub seed: Option<u64>,
-    #[arg(long, value_enum)]
-    pub variant: Option<Variant>,
-    #[arg(long, value_enum)]
-    pub reward_source: Option<RewardSource>,
-    /// Weight of `L_gUB` (sets the variant to `custom`).
-    #[arg(long)]
-    pub lambda_ub: Option<f32>,
-    /// Weight of `L_LB` (sets the variant to `custom`).
-    #[arg(long)]
-    pub lambda_lb: Option<f32>,
-    /// Lower-bound horizon (sets the variant to `custom`).
-    #[arg(long)]
-    pub n_step: Option<usize>,
-    #[arg(long)]
-    pub batch_size: Option<usize>,
-    #[arg(long)]
-    pub replay_capacity: Option<usize>,
-    #[arg(long)]
-    pub max_action: Option<f32>,
-    #[arg(long)]
-    pub gamma: Option<f32>,
-    #[arg(long)]
-    pub actor_lr: Option<f32>,
-    #[arg(long)]
-    pub critic_lr: Option<f32>,
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-impl ConfigArgs {
-    /// The file's config (or the defaults), with every given flag applied, validated.
-    pub fn resolve(&self) -> Result<LearnerConfig, ConfigError> {
-        let mut cfg = match &self.config_file {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| ConfigError::Invalid(format!("cannot read {}: {e}", path.display())))?;
-                LearnerConfig::from_toml(&text)?
-            }
-            None => LearnerConfig::default(),
-        };
-        if self.lambda_ub.is_some() || self.lambda_lb.is_some() || self.n_step.is_some() {
-            // Free weights start from the chosen (or configured) preset's values.
-            let preset =
-                LearnerConfig { variant: self.variant.unwrap_or(cfg.variant), ..cfg.clone() }.loss_weights();
-            cfg.variant = Variant::Custom;
-            cfg.lambda_ub = self.lambda_ub.unwrap_or(preset.lambda_ub);
-            cfg.lambda_lb = self.lambda_lb.unwrap_or(preset.lambda_lb);
-            cfg.n_step = self.n_step.unwrap_or(preset.n_step);
-        } else if let Some(v) = self.variant {
-            cfg.variant = v;
+    #[test]
+    fn action_bounds_read_as_the_former_max_action_or_per_dimension() {
+        let former = LearnerConfig::from_toml("max_action = 2.0\n").unwrap();
+        assert_eq!(former.action_bounds, ActionBounds::Symmetric(2.0), "checkpoints and configs of before");
+        let per =
+            LearnerConfig::from_toml("action_bounds = { low = [0.0, -3.0], high = [2.0, 1.0] }\n").unwrap();
+        assert_eq!(
+            per.action_bounds,
+            ActionBounds::PerDimension { low: vec![0.0, -3.0], high: vec![2.0, 1.0] }
+        );
+        let written = toml::to_string(&per).unwrap();
+        assert_eq!(LearnerConfig::from_toml(&written).unwrap(), per);
+        for bad in ["max_action = 0.0\n", "action_bounds = { low = [1.0], high = [1.0] }\n"] {
+            let err = LearnerConfig::from_toml(bad).unwrap_err().to_string();
+            assert!(err.contains("action_bounds"), "{bad}: {err}");
         }
-        macro_rules! set {
-            ($($field:ident),*) => { $( if let Some(v) = self.$field { cfg.$field = v; } )* };
-        }
-        set!(seed, reward_source, batch_size, replay_capacity, max_action, gamma, actor_lr, critic_lr);
-        cfg.validate()?;
-        Ok(cfg)
     }
 }

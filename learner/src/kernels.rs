@@ -7,6 +7,7 @@
 use std::cell::RefCell;
 
 use candle_core::{CpuStorage, InplaceOp2, Layout, Tensor};
+use cemd_proto::action_bounds::ActionBox;
 
 /// The contiguous f32 values of a tensor operand.
 fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> candle_core::Result<&'a [f32]> {
@@ -31,19 +32,31 @@ fn f32_slice_mut<'a>(
 }
 
 /// The activation that follows a dense layer.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Activation {
     Relu,
     Identity,
-    /// `tanh(z) * scale`: TD3's bounded action head.
-    TanhScale(f32),
+    /// `tanh(z) * scale + center` per output dimension: TD3's bounded action head, onto the task's
+    /// action box (`scale` its half ranges, `center` its centers; see [`Activation::tanh_onto`]).
+    TanhBox {
+        scale: Vec<f32>,
+        center: Vec<f32>,
+    },
+}
+
+impl Activation {
+    /// The action head whose outputs span `bounds`. For a symmetric box `[-m, m]` it is
+    /// `tanh(z) * m + 0`: TD3's `max_action * tanh(z)`.
+    pub fn tanh_onto(bounds: &ActionBox) -> Self {
+        Activation::TanhBox { scale: bounds.half_range(), center: bounds.center() }
+    }
 }
 
 /// `z <- act(z + b)` in place, where `z` is `[G, N, out]` and `b` is `[G, 1, out]` (one bias row per
 /// group). In place because `z` is always a matmul's fresh output: no allocation, no extra pass.
-pub struct BiasAct(pub Activation);
+pub struct BiasAct<'a>(pub &'a Activation);
 
-impl InplaceOp2 for BiasAct {
+impl InplaceOp2 for BiasAct<'_> {
     fn name(&self) -> &'static str {
         "bias-act"
     }
@@ -66,15 +79,25 @@ impl InplaceOp2 for BiasAct {
                 l1.dims()
             )));
         }
+        if let Activation::TanhBox { scale, center } = self.0 {
+            if scale.len() != width || center.len() != width {
+                return Err(candle_core::Error::Msg(format!(
+                    "bias-act: an action box of {} dimensions for outputs of {width}",
+                    scale.len()
+                )));
+            }
+        }
         let per_group = z.len() / groups;
         for (zg, bg) in z.chunks_exact_mut(per_group).zip(b.chunks_exact(width)) {
             for zr in zg.chunks_exact_mut(width) {
                 match self.0 {
                     Activation::Relu => zr.iter_mut().zip(bg).for_each(|(z, b)| *z = (*z + b).max(0.0)),
                     Activation::Identity => zr.iter_mut().zip(bg).for_each(|(z, b)| *z += b),
-                    Activation::TanhScale(s) => {
-                        zr.iter_mut().zip(bg).for_each(|(z, b)| *z = (*z + b).tanh() * s)
-                    }
+                    Activation::TanhBox { scale, center } => zr
+                        .iter_mut()
+                        .zip(bg)
+                        .zip(scale.iter().zip(center))
+                        .for_each(|((z, b), (s, c))| *z = (*z + b).tanh() * s + c),
                 }
             }
         }
@@ -83,9 +106,9 @@ impl InplaceOp2 for BiasAct {
 }
 
 /// The gradient through an activation, in place: `dy <- dy * act'(y)`, from the activation's output `y`.
-pub struct ActGrad(pub Activation);
+pub struct ActGrad<'a>(pub &'a Activation);
 
-impl InplaceOp2 for ActGrad {
+impl InplaceOp2 for ActGrad<'_> {
     fn name(&self) -> &'static str {
         "act-grad"
     }
@@ -97,7 +120,7 @@ impl InplaceOp2 for ActGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<()> {
-        if self.0 == Activation::Identity {
+        if *self.0 == Activation::Identity {
             return Ok(());
         }
         let dy = f32_slice_mut(s1, l1, "act-grad")?;
@@ -109,8 +132,22 @@ impl InplaceOp2 for ActGrad {
             // An unconditional store of a select vectorises; a conditional store does not.
             Activation::Relu => dy.iter_mut().zip(y).for_each(|(d, y)| *d = if *y > 0.0 { *d } else { 0.0 }),
             Activation::Identity => unreachable!("handled above"),
-            // y = s tanh(z)  =>  dy/dz = s (1 - tanh^2) = s - y^2 / s.
-            Activation::TanhScale(s) => dy.iter_mut().zip(y).for_each(|(d, y)| *d *= s - y * y / s),
+            // y = s tanh(z) + c  =>  dy/dz = s (1 - tanh^2) = s - (y - c)^2 / s, row by row.
+            Activation::TanhBox { scale, center } => {
+                let width = scale.len();
+                if width == 0 || dy.len() % width != 0 {
+                    return Err(candle_core::Error::Msg(format!(
+                        "act-grad: {} values are no rows of an action box of {width} dimensions",
+                        dy.len()
+                    )));
+                }
+                for (dr, yr) in dy.chunks_exact_mut(width).zip(y.chunks_exact(width)) {
+                    for ((d, y), (s, c)) in dr.iter_mut().zip(yr).zip(scale.iter().zip(center)) {
+                        let t = y - c;
+                        *d *= s - t * t / s;
+                    }
+                }
+            }
         }
         Ok(())
     }

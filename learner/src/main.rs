@@ -37,7 +37,7 @@ struct BenchArgs {
     /// Untimed warm-up updates.
     #[arg(long, default_value_t = 50)]
     warmup: u64,
-    /// Loss variant.
+    /// Method (a CEMD variant or a baseline; the baselines sample random expert transitions).
     #[arg(long, value_enum, default_value_t = Variant::Cemd4)]
     variant: Variant,
     /// Random transitions in replay.
@@ -45,6 +45,13 @@ struct BenchArgs {
     replay: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Start from a trained learner: a run's `checkpoint/` directory (its dimensions and variant
+    /// replace --obs, --act and --variant).
+    #[arg(long, value_name = "DIR")]
+    checkpoint: Option<std::path::PathBuf>,
+    /// Leave subnormal floats to the CPU's slow path instead of flushing them to zero.
+    #[arg(long)]
+    keep_denormals: bool,
 }
 
 fn bench(args: &BenchArgs) -> anyhow::Result<()> {
@@ -60,17 +67,23 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         variant: args.variant,
         replay_size: args.replay,
         seed: args.seed,
+        checkpoint: args.checkpoint.clone(),
+        keep_denormals: args.keep_denormals,
     };
     let load_before = bench::load_average();
     let report = bench::run(&opts).context("benchmark failed")?;
-    let variant = format!("{:?}", args.variant).to_lowercase();
+    let variant = args.variant.name();
     let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
+    let from = match &args.checkpoint {
+        Some(dir) => format!("trained networks of {}", dir.display()),
+        None => format!("fresh networks, obs {} act {} variant {variant}", args.obs_dim, args.act_dim),
+    };
+    let denormals = if args.keep_denormals { "kept" } else { "flushed" };
     println!(
-        "cemd-learner bench obs {} act {} threads {} variant {variant} batch 256 (load avg {} before; {} cpu-s): \
+        "cemd-learner bench {from}, threads {} batch {}, subnormals {denormals} (load avg {} before; {} cpu-s): \
          {} updates in {:.2} s, updates/s: {:.1}",
-        args.obs_dim,
-        args.act_dim,
         args.threads,
+        report.batch_size,
         fmt(load_before),
         fmt(report.cpu_seconds),
         report.updates,
@@ -85,8 +98,12 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Bench(args) => bench(&args),
         Command::Run(args) => {
+            let config = args.resolve()?;
+            if args.settings.printed(&config)? {
+                return Ok(());
+            }
             let stop = cemd_fabric::stop_flag()?;
-            let summary = cemd_learner::service::run(args.resolve()?, &args.zenoh, stop)?;
+            let summary = cemd_learner::service::run(config, &args.zenoh, stop)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }

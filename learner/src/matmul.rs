@@ -15,11 +15,23 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 /// `a.matmul(b)` for rank-3 operands, on the AVX-512 kernel where it applies.
 pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let n = b.dims().last().copied().unwrap_or(0);
-    if avx512_available() && a.rank() == 3 && b.rank() == 3 && n >= 16 {
+    if avx512_available() && !CANDLE_ONLY.get() && a.rank() == 3 && b.rank() == 3 && n >= 16 {
         a.apply_op2_no_bwd(b, &Avx512Matmul)
     } else {
         a.matmul(b)
     }
+}
+
+thread_local! {
+    /// Set by [`use_candle_matmul`]: this thread's matmuls take candle's path.
+    static CANDLE_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Routes this thread's later matmuls to candle's kernels, the path of CPUs without AVX-512, so
+/// that tests cover it on every machine (the choice is made on the calling thread, before the
+/// kernel's pool is involved).
+pub fn use_candle_matmul(candle_only: bool) {
+    CANDLE_ONLY.set(candle_only);
 }
 
 /// Whether this CPU runs the AVX-512 kernel.
@@ -133,6 +145,8 @@ impl CustomOp2 for Avx512Matmul {
                 let pool = candle_core::utils::barrier_pool();
                 let chunk = items.div_ceil(pool.n_workers() + 1);
                 pool.execute(|tid| {
+                    // MXCSR is per thread: the pool's workers flush subnormals like the caller.
+                    crate::denormals::flush_denormals();
                     let start = tid * chunk;
                     if start < items {
                         work(start..items.min(start + chunk));
@@ -250,6 +264,35 @@ mod tests {
         for (i, (p, q)) in x.iter().zip(&y).enumerate() {
             assert!((p - q).abs() <= 1e-4 * (1.0 + q.abs()), "element {i}: {p} vs {q}");
         }
+    }
+
+    /// The learner trained on candle's matmul (the path of CPUs without AVX-512) and on the
+    /// kernel where this CPU has it: the same seed and data give the same policy, up to float
+    /// reassociation. On a CPU without AVX-512 both runs take candle's path.
+    #[test]
+    fn the_learner_trains_alike_on_candles_matmul_and_on_the_kernel() {
+        use crate::{Learner, LearnerConfig};
+        let replay = crate::bench::random_replay(2000, 11, 3, 7).unwrap();
+        let cfg = LearnerConfig { seed: 3, batch_size: 64, ..LearnerConfig::default() };
+        let train = |candle_only: bool| {
+            use_candle_matmul(candle_only);
+            let mut learner = Learner::new(&cfg, 11, 3).unwrap();
+            for _ in 0..30 {
+                learner.update(&replay).unwrap();
+            }
+            use_candle_matmul(false);
+            let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
+            learner.act(&obs).unwrap()
+        };
+        let (kernel, candle) = (train(false), train(true));
+        for (k, c) in kernel.iter().zip(&candle) {
+            assert!(k.is_finite() && (k - c).abs() <= 1e-3 * (1.0 + c.abs()), "{kernel:?} vs {candle:?}");
+        }
+        // Training moved the policy: the comparison is not between two untrained networks.
+        let untrained = Learner::new(&cfg, 11, 3).unwrap();
+        let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
+        let start = untrained.act(&obs).unwrap();
+        assert!(start.iter().zip(&candle).any(|(s, c)| (s - c).abs() > 1e-3), "{start:?} vs {candle:?}");
     }
 
     #[test]

@@ -91,14 +91,15 @@ impl MlpGroup {
             .iter()
             .map(|d| Ok(Dense { weight: d.weight.narrow(0, g, 1)?, bias: d.bias.narrow(0, g, 1)? }))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { groups: 1, dims: self.dims.clone(), layers, output: self.output })
+        Ok(Self { groups: 1, dims: self.dims.clone(), layers, output: self.output.clone() })
     }
 
-    fn activation(&self, layer: usize) -> Activation {
+    fn activation(&self, layer: usize) -> &Activation {
+        static RELU: Activation = Activation::Relu;
         if layer + 1 == self.layers.len() {
-            self.output
+            &self.output
         } else {
-            Activation::Relu
+            &RELU
         }
     }
 

@@ -78,6 +78,11 @@ pub struct ReplayBuffer {
     next_slot: Vec<u32>,
     /// The slot of the last stored step of every open stream.
     last_slot: HashMap<(u32, u64), u32>,
+    /// Transitions pushed since the buffer was made (what the ring has overwritten included): the
+    /// insertion index of every slot follows from it and the cursor (AdRIL's iteration tags).
+    pushed: u64,
+    /// Training episodes whose end was reported ([`ReplayBuffer::end_episode`]): AdRIL's `N_L`.
+    episodes_ended: u64,
 }
 
 /// The sampled rows of one minibatch, laid out row-major for the networks.
@@ -101,6 +106,52 @@ pub struct Batch {
     pub lb_discount: Vec<f32>,
     /// and the observation it bootstraps from (`[size, obs_dim]`).
     pub lb_obs: Vec<f32>,
+    /// DAC's absorbing-state rows (empty for every other method): the next state is absorbing (its
+    /// next action is 0), and the row is the absorbing state's own loop (no actor loss).
+    pub next_absorbing: Vec<bool>,
+    pub absorbing: Vec<bool>,
+}
+
+impl Batch {
+    /// Empties every column (keeping their allocations).
+    pub fn clear(&mut self) {
+        self.size = 0;
+        for v in [
+            &mut self.obs_action,
+            &mut self.obs,
+            &mut self.next_obs,
+            &mut self.reward,
+            &mut self.r_ub,
+            &mut self.not_done,
+            &mut self.lb_return,
+            &mut self.lb_discount,
+            &mut self.lb_obs,
+        ] {
+            v.clear();
+        }
+        self.next_absorbing.clear();
+        self.absorbing.clear();
+    }
+
+    /// Appends one row (no n-step pieces).
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        next_obs: &[f32],
+        reward: f32,
+        r_ub: f32,
+        not_done: f32,
+    ) {
+        self.obs_action.extend_from_slice(obs);
+        self.obs_action.extend_from_slice(action);
+        self.obs.extend_from_slice(obs);
+        self.next_obs.extend_from_slice(next_obs);
+        self.reward.push(reward);
+        self.r_ub.push(r_ub);
+        self.not_done.push(not_done);
+        self.size += 1;
+    }
 }
 
 impl ReplayBuffer {
@@ -125,7 +176,69 @@ impl ReplayBuffer {
             step: vec![0; capacity],
             next_slot: vec![NO_LINK; capacity],
             last_slot: HashMap::new(),
+            pushed: 0,
+            episodes_ended: 0,
         }
+    }
+
+    /// Transitions pushed so far, including those the ring has since overwritten.
+    pub fn pushed(&self) -> u64 {
+        self.pushed
+    }
+
+    /// The insertion index (0 for the first push ever) of the transition in `slot` (`< len`).
+    pub fn insertion_index(&self, slot: usize) -> u64 {
+        // The newest sits just before the cursor; the others count back from it around the ring.
+        let back = (self.cursor + self.capacity - 1 - slot) % self.capacity;
+        self.pushed - 1 - back as u64
+    }
+
+    /// Counts the end of one training episode (a termination or a time limit): the intake reports
+    /// it after storing the episode's last step.
+    pub fn end_episode(&mut self) {
+        self.episodes_ended += 1;
+    }
+
+    /// Training episodes whose end was reported so far.
+    pub fn episodes_ended(&self) -> u64 {
+        self.episodes_ended
+    }
+
+    /// A uniformly drawn occupied slot.
+    pub fn sample_slot(&self, rng: &mut ChaCha8Rng) -> Result<usize, ReplayError> {
+        if self.len == 0 {
+            return Err(ReplayError::Empty);
+        }
+        Ok(rng.random_range(0..self.len))
+    }
+
+    /// Appends the transition in `slot` to `batch` with TD reward `reward` (its own `r_ub` and
+    /// terminal flag), without the n-step pieces.
+    pub fn push_row(&self, slot: usize, reward: f32, batch: &mut Batch) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        batch.push(
+            &self.obs[slot * o..(slot + 1) * o],
+            &self.action[slot * a..(slot + 1) * a],
+            &self.next_obs[slot * o..(slot + 1) * o],
+            reward,
+            self.r_ub[slot],
+            if self.terminal[slot] { 0.0 } else { 1.0 },
+        );
+    }
+
+    /// The observation, action and next observation in `slot`.
+    pub fn row(&self, slot: usize) -> (&[f32], &[f32], &[f32]) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        (
+            &self.obs[slot * o..(slot + 1) * o],
+            &self.action[slot * a..(slot + 1) * a],
+            &self.next_obs[slot * o..(slot + 1) * o],
+        )
+    }
+
+    /// Whether `slot` holds a true termination.
+    pub fn is_terminal(&self, slot: usize) -> bool {
+        self.terminal[slot]
     }
 
     pub fn len(&self) -> usize {
@@ -200,6 +313,7 @@ impl ReplayBuffer {
 
         self.cursor = (self.cursor + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+        self.pushed += 1;
         Ok(())
     }
 
@@ -266,31 +380,11 @@ impl ReplayBuffer {
         if self.len == 0 {
             return Err(ReplayError::Empty);
         }
-        let (o, a) = (self.obs_dim, self.act_dim);
-        batch.size = size;
-        for v in [
-            &mut batch.obs_action,
-            &mut batch.obs,
-            &mut batch.next_obs,
-            &mut batch.reward,
-            &mut batch.r_ub,
-            &mut batch.not_done,
-            &mut batch.lb_return,
-            &mut batch.lb_discount,
-            &mut batch.lb_obs,
-        ] {
-            v.clear();
-        }
+        let o = self.obs_dim;
+        batch.clear();
         for _ in 0..size {
             let i = rng.random_range(0..self.len);
-            let obs = &self.obs[i * o..(i + 1) * o];
-            batch.obs_action.extend_from_slice(obs);
-            batch.obs_action.extend_from_slice(&self.action[i * a..(i + 1) * a]);
-            batch.obs.extend_from_slice(obs);
-            batch.next_obs.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
-            batch.reward.push(self.reward(i, field));
-            batch.r_ub.push(self.r_ub[i]);
-            batch.not_done.push(if self.terminal[i] { 0.0 } else { 1.0 });
+            self.push_row(i, self.reward(i, field), batch);
             if let Some((n, gamma)) = n_step {
                 let (ret, discount, last) = self.n_step(i, n, gamma, field);
                 batch.lb_return.push(ret);

@@ -60,6 +60,9 @@ pub struct Progress {
     /// Wall seconds the run has spent so far, across its earlier lives.
     pub wall_s: f64,
     pub malformed: u64,
+    /// Batches refused by a plausibility rule (absent from checkpoints of earlier builds).
+    #[serde(default)]
+    pub implausible: u64,
     /// Training-episode returns completed since the last logged row.
     pub train_returns: Vec<f64>,
     /// The run reached its end (its steps, or `stop_at_return`).

@@ -46,6 +46,9 @@ pub const COLUMNS: &[&str] = &[
     "reward_p50",
     "reward_p90",
     "malformed",
+    // Batches refused by a plausibility rule, and updates the guard skipped (both cumulative).
+    "implausible",
+    "skipped_updates",
 ];
 
 /// One log point: values by column name.

@@ -6,23 +6,33 @@
 //! 4. evaluate every E env steps, log a row to the run directory, checkpoint;
 //! 5. stop once `total_env_steps` have been learned from (or, for an expert, once an evaluation
 //!    reaches `stop_at_return`).
+//!
+//! BC (`crate::methods::bc`) runs the same loop without actors: no batch arrives, every iteration
+//! makes one regression update, and its clock (evaluation schedule, end) counts updates up to
+//! `bc.updates` instead of env steps.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
+use cemd_actor::env::EnvSpec;
 use cemd_fabric::channel::Delivery;
 use cemd_fabric::{open_session, Counters, Inbox, Outbox, ZenohArgs};
+use cemd_proto::action_bounds::ActionBounds;
 use cemd_proto::demos::Demonstrations;
+use cemd_proto::expert_fingerprint::{ExpertFingerprint, ExpertSetMismatch};
 use cemd_proto::keys::{Component, Keys};
 use cemd_proto::messages::{metrics, Pace, PolicyWeights, RewardedBatch, TransitionBatch};
+use cemd_proto::plausible::{check_continues, Implausible, Plausibility, PlausibilityConfig};
 use cemd_proto::wire::{decode, encode};
+use cemd_reward_server::fingerprint::fingerprint_file;
 use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
 use crate::evaluation::{evaluate, EvalReport, ExpertScoring};
+use crate::methods::expert::{ExpertTransitions, Selection};
 use crate::rate_limiter::{RateLimiter, RateLimiterConfig};
 use crate::resume::{self, Best, Progress, RunState};
 use crate::run_dir::{Row, RunDir};
@@ -38,9 +48,12 @@ pub struct ServiceConfig {
     pub env: String,
     /// Expert demonstrations (NPZ). Required for the `emd` reward source (BC error, true EMD).
     pub demos: Option<PathBuf>,
-    /// How the expert set is built from the demonstrations (must match the reward server's).
+    /// How the expert set is built from the demonstrations. With the reward mapping, the
+    /// demonstrations file and the learner's seed it makes the expert-set fingerprint, which every
+    /// rewarded batch must carry: batches of a reward server whose set differs are refused.
     pub expert: ExpertConfig,
-    /// Reward mapping (must match the reward server's), for `r_g - r_UB` in evaluation.
+    /// Reward mapping (must match the reward server's, see `expert`), for `r_g - r_UB` in
+    /// evaluation; `horizon` unset: the task's.
     pub reward: RewardConfig,
     /// Env steps to learn from; the run ends when they are in replay and the updates have caught up.
     pub total_env_steps: u64,
@@ -71,6 +84,10 @@ pub struct ServiceConfig {
     /// settings differ from the checkpoint's (except `total_env_steps`, `checkpoint_every`,
     /// `run_dir` and `run`); a finished run is reported and left unchanged.
     pub resume: bool,
+    /// Bounds beyond which a batch holds values no actor or reward server makes: it is refused and
+    /// counted (`implausible`), never put in replay. The task's action bounds and horizon, and the
+    /// EMD rewards' `[0, reward.alpha]`, are checked too.
+    pub plausibility: PlausibilityConfig,
 }
 
 impl Default for ServiceConfig {
@@ -91,6 +108,7 @@ impl Default for ServiceConfig {
             checkpoint_every: 0,
             run_dir: PathBuf::from("runs/default"),
             resume: false,
+            plausibility: PlausibilityConfig::default(),
         }
     }
 }
@@ -104,6 +122,17 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// This config for `task`: its horizon as the reward's T and its start steps as
+    /// `rate.min_inserts` where the config leaves them unset (a set value wins), and its action box
+    /// (always the task's: the actor's outputs must span what the task accepts).
+    pub fn for_task(&self, task: &EnvSpec) -> RunConfig {
+        let mut c = self.clone();
+        c.service.reward = c.service.reward.with_task_horizon(task.horizon);
+        c.service.rate = c.service.rate.for_task(&task.name);
+        c.learner.action_bounds = ActionBounds::of_task(&task.action_low, &task.action_high);
+        c
+    }
+
     /// Refuses settings that cannot run, before anything starts (the launcher calls it too).
     pub fn check(&self) -> anyhow::Result<()> {
         let service = &self.service;
@@ -117,6 +146,7 @@ impl RunConfig {
         if self.learner.reward_source == RewardSource::Emd {
             service.reward.agent_mass()?;
         }
+        service.plausibility.validate().map_err(anyhow::Error::msg)?;
         if service.stop_at_return.is_some() && self.learner.reward_source != RewardSource::Env {
             bail!(
                 "stop_at_return is for experts (reward source `env`): an imitator must not be stopped by the env's return"
@@ -135,6 +165,12 @@ pub struct RunSummary {
     pub updates_per_s: f64,
     pub final_eval: Option<EvalReport>,
     pub malformed: u64,
+    /// Batches refused by a plausibility rule (`cemd_proto::plausible`).
+    #[serde(default)]
+    pub implausible: u64,
+    /// Updates (or actor steps) whose loss or gradient was not finite or exploded: skipped.
+    #[serde(default)]
+    pub skipped_updates: u64,
     /// The policy at the end of the run.
     pub policy_path: PathBuf,
     /// The best evaluated policy by the run's own criterion (see [`selection_score`]), and when.
@@ -169,6 +205,11 @@ pub fn selection_score(source: RewardSource, report: &EvalReport) -> Option<f64>
     }
 }
 
+/// The refusal reason (in the `received` counters) of a batch rewarded against another expert set.
+pub const EXPERT_SET_MISMATCH: &str = "rewarded against another expert set";
+/// How often a run of expert-set mismatches is logged again.
+const MISMATCH_LOG_EVERY: Duration = Duration::from_secs(30);
+
 /// An episode no batch continued for this long belongs to a dead actor.
 const ABANDONED_AFTER: Duration = Duration::from_secs(120);
 
@@ -177,13 +218,37 @@ fn replay_episode(stream: &cemd_proto::messages::StreamId) -> u64 {
     cemd_actor::rollout::derive_seed(stream.incarnation, stream.episode, 3)
 }
 
+/// What the intake knows of one training episode stream, until it is forgotten.
+#[derive(Debug, Clone, PartialEq)]
+struct EpisodeIntake {
+    /// Env return of the steps taken so far.
+    env_return: f64,
+    /// The step its next batch must start at.
+    next_step: u64,
+    /// Its last batch was taken: later ones are refused (late copies) until it is forgotten.
+    ended: bool,
+    last_seen: Instant,
+}
+
+impl EpisodeIntake {
+    fn new() -> Self {
+        EpisodeIntake { env_return: 0.0, next_step: 0, ended: false, last_seen: Instant::now() }
+    }
+}
+
 struct Intake {
     counters: Counters,
+    /// The rules a batch must pass to enter replay.
+    rules: Plausibility,
+    /// This learner's expert set (rewarded batches must carry the same); `None` for env rewards.
+    expert: Option<ExpertFingerprint>,
+    /// When an expert-set mismatch was last logged (they are logged every so often, not each).
+    last_mismatch_log: Option<Instant>,
     env_steps: u64,
     by_actor: std::collections::BTreeMap<u32, u64>,
     train_returns: Vec<f64>,
-    /// Training-episode returns so far, and when a batch last continued each.
-    running_return: std::collections::HashMap<(u32, u64, u64), (f64, Instant)>,
+    /// Training episodes in progress (and recently ended), by (actor, incarnation, episode).
+    episodes: std::collections::HashMap<(u32, u64, u64), EpisodeIntake>,
     /// The TD rewards inserted since the last logged row (`reward_*` columns).
     scale: cemd_reward_server::RewardScale,
 }
@@ -192,12 +257,11 @@ impl Intake {
     /// Decodes one delivery and inserts its steps; refused messages are counted and dropped.
     fn take(&mut self, d: &Delivery, source: RewardSource, replay: &mut ReplayBuffer) {
         let decoded = match source {
-            RewardSource::Emd => {
-                decode::<RewardedBatch>(&d.payload).map(|r| (r.transitions, Some((r.r_g, r.r_ub))))
-            }
-            RewardSource::Env => decode::<TransitionBatch>(&d.payload).map(|t| (t, None)),
+            RewardSource::Emd => decode::<RewardedBatch>(&d.payload)
+                .map(|r| (r.transitions, Some((r.r_g, r.r_ub)), Some(r.expert))),
+            RewardSource::Env => decode::<TransitionBatch>(&d.payload).map(|t| (t, None, None)),
         };
-        let (batch, rewards) = match decoded {
+        let (batch, rewards, rewarded_with) = match decoded {
             Ok(ok) => ok,
             Err(e) => {
                 tracing::warn!(key = %d.key, error = %e, "dropping malformed message");
@@ -205,9 +269,15 @@ impl Intake {
                 return;
             }
         };
-        if batch.evaluation {
-            self.counters.accept();
-            return;
+        // Rewards computed against another expert set are refused and counted, and the run goes
+        // on: the sender is a stale or misconfigured reward server (another run's, one started by
+        // hand with other flags), which must neither put wrong rewards in replay nor stop the
+        // learner that servers agreeing with it keep feeding. The error names both settings.
+        if let (Some(theirs), Some(ours)) = (&rewarded_with, &self.expert) {
+            if let Err(mismatch) = theirs.expect_same(ours) {
+                self.refuse_mismatch(&d.key, &mismatch);
+                return;
+            }
         }
         if batch.obs_dim as usize != replay.obs_dim() || batch.act_dim as usize != replay.act_dim() {
             let e = format!(
@@ -221,9 +291,34 @@ impl Intake {
             self.counters.refuse(&e);
             return;
         }
+        let key = (batch.stream.actor, batch.stream.incarnation, batch.stream.episode);
+        let known = self.episodes.get(&key);
+        let continues = match known {
+            Some(e) if e.ended => Err(Implausible::AfterEpisodeEnd),
+            _ => check_continues(known.map(|e| e.next_step), &batch),
+        };
+        if let Err(e) = continues {
+            // The stream stays where it was, so its real next batch is still taken.
+            tracing::warn!(key = %d.key, error = %e, "refusing a batch that does not continue its episode");
+            self.counters.refuse_implausible(&e);
+            return;
+        }
+        let plausible = self.rules.check_transitions(&batch).and_then(|()| match &rewards {
+            Some((r_g, r_ub)) => self.rules.check_rewards(r_g, r_ub),
+            None => Ok(()),
+        });
+        if let Err(e) = plausible {
+            tracing::warn!(key = %d.key, error = %e, "refusing an implausible batch");
+            self.counters.refuse_implausible(&e);
+            // Its steps are accounted for: the episode's next batch continues after them.
+            let entry = self.episodes.entry(key).or_insert_with(EpisodeIntake::new);
+            entry.next_step = batch.next_step();
+            entry.ended = batch.ends_episode();
+            entry.last_seen = Instant::now();
+            return;
+        }
         let episode = replay_episode(&batch.stream);
         let n = batch.steps();
-        let key = (batch.stream.actor, batch.stream.incarnation, batch.stream.episode);
         for i in 0..n {
             let (r_g, r_ub) = match &rewards {
                 Some((g, u)) => (g[i], u[i]),
@@ -253,19 +348,32 @@ impl Intake {
             *self.by_actor.entry(batch.stream.actor).or_default() += 1;
         }
         self.counters.accept();
-        let ret = self.running_return.entry(key).or_insert((0.0, Instant::now()));
-        ret.0 += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
-        ret.1 = Instant::now();
+        let entry = self.episodes.entry(key).or_insert_with(EpisodeIntake::new);
+        entry.env_return += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
+        entry.next_step = batch.next_step();
+        entry.last_seen = Instant::now();
         if batch.ends_episode() {
-            if let Some((r, _)) = self.running_return.remove(&key) {
-                self.train_returns.push(r);
-            }
+            entry.ended = true;
+            self.train_returns.push(entry.env_return);
+            replay.end_episode();
         }
     }
 
-    /// Forgets the running returns of episodes no batch continued for `idle` (a dead actor's).
+    /// Counts a batch of another expert set under [`EXPERT_SET_MISMATCH`] and logs it, naming both
+    /// settings, at most every [`MISMATCH_LOG_EVERY`].
+    fn refuse_mismatch(&mut self, key: &str, mismatch: &ExpertSetMismatch) {
+        self.counters.refuse(&EXPERT_SET_MISMATCH);
+        if self.last_mismatch_log.is_none_or(|t| t.elapsed() >= MISMATCH_LOG_EVERY) {
+            let refused = self.counters.malformed_by_reason.get(EXPERT_SET_MISMATCH).copied().unwrap_or(0);
+            tracing::error!(key, refused, "refusing rewarded batches: {mismatch}");
+            self.last_mismatch_log = Some(Instant::now());
+        }
+    }
+
+    /// Forgets the episodes no batch continued for `idle`: a dead actor's, and ended ones, whose
+    /// late copies are refused until then (memory stays bounded by the episodes of that window).
     fn forget_abandoned(&mut self, idle: Duration) {
-        self.running_return.retain(|_, (_, seen)| seen.elapsed() < idle);
+        self.episodes.retain(|_, e| e.last_seen.elapsed() < idle);
     }
 }
 
@@ -275,14 +383,14 @@ pub fn run(
     zenoh: &ZenohArgs,
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) -> anyhow::Result<RunSummary> {
+    // Everything that can be refused is checked before any work starts.
+    let mut eval_env = cemd_actor::envs::make(&config.service.env)?;
+    let spec = eval_env.spec().clone();
+    let config = config.for_task(&spec);
     let RunConfig { learner: learner_cfg, service } = config.clone();
     let keys = Keys::new(&service.run)?;
     let limiter = RateLimiter::new(service.rate).map_err(anyhow::Error::msg)?;
     config.check()?;
-
-    // Everything that can be refused is checked before any work starts.
-    let mut eval_env = cemd_actor::envs::make(&service.env)?;
-    let spec = eval_env.spec().clone();
     let demos = match &service.demos {
         Some(path) => Some(Demonstrations::read_npz(path)?),
         None => None,
@@ -302,9 +410,16 @@ pub fn run(
             );
         }
     }
-    let mut learner_cfg = learner_cfg;
-    learner_cfg.max_action = spec.action_high.iter().cloned().fold(0.0, f32::max);
-    let resolved = RunConfig { learner: learner_cfg.clone(), service: service.clone() };
+    // What the reward server's batches must carry: the fingerprint of this learner's expert set.
+    let expert_fingerprint = match (&service.demos, learner_cfg.uses_reward_server()) {
+        (Some(path), true) => {
+            let f = fingerprint_file(path, &service.expert, &service.reward, learner_cfg.seed)?;
+            tracing::info!(expert = %f, "rewarded batches must come from this expert set");
+            Some(f)
+        }
+        _ => None,
+    };
+    let resolved = config.clone();
     let restored = if service.resume {
         match resume::state(&service.run_dir)? {
             RunState::Fresh => {
@@ -343,14 +458,34 @@ pub fn run(
         Some(d) => {
             learner.set_expert_demos(&d.observations, &d.actions)?;
             let expert = ExpertSet::build(d, &service.expert, learner_cfg.seed)?;
+            if learner.method().needs_expert() {
+                // The baselines learn from the steps the expert set holds (BC-full: from all).
+                let selection = if learner_cfg.effective_variant() == crate::Variant::BcFull {
+                    Selection::all(d)
+                } else {
+                    Selection::of_expert_set(&expert, service.expert.subsample)
+                };
+                let transitions = ExpertTransitions::build(d, &selection, spec.horizon)?;
+                tracing::info!(
+                    pairs = transitions.num_pairs(),
+                    transitions = transitions.num_transitions(),
+                    "expert data of the method"
+                );
+                learner.set_expert_transitions(transitions)?;
+            }
             Some(ExpertScoring { expert: Arc::new(expert), reward: service.reward.clone() })
         }
         None => None,
     };
+    // BC takes no environment step: its clock is its updates (the evaluation schedule and the end).
+    let offline = learner_cfg.effective_variant().is_offline();
+    let total_steps = if offline { learner_cfg.bc.updates } else { service.total_env_steps };
+    // What the inbox carries: rewarded batches for a CEMD variant, the actors' transitions otherwise.
+    let carried = if learner_cfg.uses_reward_server() { RewardSource::Emd } else { RewardSource::Env };
 
     // The fabric.
     let session = open_session(zenoh)?;
-    let inbox = match learner_cfg.reward_source {
+    let inbox = match carried {
         RewardSource::Emd => Inbox::subscribe(&session, &keys.all_rewarded())?,
         RewardSource::Env => Inbox::subscribe(&session, &keys.all_transitions())?,
     };
@@ -382,12 +517,26 @@ pub fn run(
     // counts (the actors are new incarnations that count from 0) and the running returns of
     // episodes the old actors never finished.
     let earlier_wall_s = progress.as_ref().map_or(0.0, |p| p.wall_s);
+    let mut rules = Plausibility::new(service.plausibility.clone())
+        .with_action_bounds(&spec.action_low, &spec.action_high)
+        .with_horizon(spec.horizon as u64);
+    if learner_cfg.uses_reward_server() {
+        // The reward server's alpha: `service.reward` must match its reward config.
+        rules = rules.with_reward_scale(service.reward.alpha);
+    }
     let mut intake = Intake {
-        counters: Counters { malformed: progress.as_ref().map_or(0, |p| p.malformed), ..Counters::default() },
+        counters: Counters {
+            malformed: progress.as_ref().map_or(0, |p| p.malformed),
+            implausible: progress.as_ref().map_or(0, |p| p.implausible),
+            ..Counters::default()
+        },
+        rules,
+        expert: expert_fingerprint,
+        last_mismatch_log: None,
         env_steps: progress.as_ref().map_or(0, |p| p.env_steps),
         by_actor: Default::default(),
         train_returns: progress.as_ref().map_or_else(Vec::new, |p| p.train_returns.clone()),
-        running_return: Default::default(),
+        episodes: Default::default(),
         scale: Default::default(),
     };
     let mut schedule = match &progress {
@@ -424,7 +573,7 @@ pub fn run(
         }
         Ok(())
     };
-    let bar = indicatif::ProgressBar::new(service.total_env_steps);
+    let bar = indicatif::ProgressBar::new(total_steps);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} env steps {msg}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
@@ -456,6 +605,7 @@ pub fn run(
             csv_rows: run_dir.rows().len(),
             wall_s: wall_s(&started),
             malformed: intake.counters.malformed,
+            implausible: intake.counters.implausible,
             train_returns: intake.train_returns.clone(),
             finished,
         };
@@ -469,15 +619,23 @@ pub fn run(
             break;
         }
         // 1. Intake: block briefly only when there is nothing else to do.
-        let may_update = limiter.can_update(intake.env_steps, learner.num_updates());
+        let may_update = offline || limiter.can_update(intake.env_steps, learner.num_updates());
         let first = if may_update { inbox.try_recv() } else { inbox.recv_timeout(Duration::from_millis(20)) };
         if let Some(d) = first {
-            intake.take(&d, learner_cfg.reward_source, &mut replay);
+            intake.take(&d, carried, &mut replay);
             while let Some(d) = inbox.try_recv() {
-                intake.take(&d, learner_cfg.reward_source, &mut replay);
+                intake.take(&d, carried, &mut replay);
             }
         }
-        bar.set_position(intake.env_steps.min(service.total_env_steps));
+        // The run's clock: env steps learned from (BC: updates made).
+        let clock = |intake: &Intake, learner: &Learner| {
+            if offline {
+                learner.num_updates()
+            } else {
+                intake.env_steps
+            }
+        };
+        bar.set_position(clock(&intake, &learner).min(total_steps));
 
         // 2. Pace the actors.
         if last_pace.elapsed() >= Duration::from_millis(50) {
@@ -492,8 +650,13 @@ pub fn run(
         }
 
         // 3. Learn.
-        if limiter.can_update(intake.env_steps, learner.num_updates()) && !replay.is_empty() {
-            learner.update(&replay)?;
+        // A skipped update (its loss exploded) changes nothing: no broadcast, no checkpoint.
+        let may_learn = if offline {
+            learner.num_updates() < total_steps
+        } else {
+            limiter.can_update(intake.env_steps, learner.num_updates()) && !replay.is_empty()
+        };
+        if may_learn && learner.update(&replay)? {
             // The version is the update count, so it keeps increasing across a --resume and actors
             // (which only take newer versions) follow a resumed learner.
             if schedule.version == 0 || learner.num_updates() % service.broadcast_every == 0 {
@@ -506,21 +669,22 @@ pub fn run(
         }
 
         // 4. Evaluate and log.
-        let caught_up = !limiter.can_update(intake.env_steps, learner.num_updates());
-        finished = intake.env_steps >= service.total_env_steps && caught_up;
+        let now = clock(&intake, &learner);
+        let caught_up = offline || !limiter.can_update(intake.env_steps, learner.num_updates());
+        finished = now >= total_steps && caught_up;
         // Due once the updates owed to `next_eval` env steps are made, so every evaluation point
         // sits at the same (env steps, updates) however fast the actors run.
-        let due = intake.env_steps >= schedule.next_eval
-            && learner.num_updates() >= limiter.updates_allowed(schedule.next_eval);
+        let due = now >= schedule.next_eval
+            && (offline || learner.num_updates() >= limiter.updates_allowed(schedule.next_eval));
         // The last evaluation may already stand at the final env-step count.
-        let evaluated_here = schedule.last_eval_at == Some(intake.env_steps);
+        let evaluated_here = schedule.last_eval_at == Some(now);
         if due || (finished && !evaluated_here) {
-            schedule.last_eval_at = Some(intake.env_steps);
+            schedule.last_eval_at = Some(now);
             // A planned evaluation is logged at its planned env-step count: the policy has made
             // exactly the updates owed to it, whatever the actors delivered meanwhile (up to the
             // rate limiter's slack more; `replay_size` shows it), so every run and every resumed
             // run logs the same x values. The last one is logged where the run ended.
-            let logged_at = if due { schedule.next_eval } else { intake.env_steps };
+            let logged_at = if due { schedule.next_eval } else { now };
             schedule.next_eval =
                 if due { schedule.next_eval + service.eval_every } else { logged_at + service.eval_every };
             let report = evaluate(
@@ -535,7 +699,8 @@ pub fn run(
             let (t0, steps0, updates0) = window_start;
             let dt = t0.elapsed().as_secs_f64().max(1e-9);
             let mut row = Row::default();
-            row.set("env_steps", logged_at as f64)
+            // BC logs its (zero) env steps; its schedule's position is the `updates` column.
+            row.set("env_steps", if offline { intake.env_steps } else { logged_at } as f64)
                 .set("updates", learner.num_updates() as f64)
                 .set("wall_s", wall_s(&started))
                 .set("updates_per_s", (learner.num_updates() - updates0) as f64 / dt)
@@ -544,7 +709,9 @@ pub fn run(
                 .set("eval_return", report.mean_return)
                 .set("eval_return_std", report.std_return)
                 .set("eval_progress", report.mean_progress)
-                .set("malformed", intake.counters.malformed as f64);
+                .set("malformed", intake.counters.malformed as f64)
+                .set("implausible", intake.counters.implausible as f64)
+                .set("skipped_updates", learner.skipped_updates() as f64);
             let optional = [
                 ("critic_loss_g", m.loss_g),
                 ("critic_loss_ub", m.loss_ub),
@@ -568,7 +735,10 @@ pub fn run(
             if let Some(v) = report.mean_imitation_return {
                 row.set("eval_imitation_return", v);
             }
-            if let Some(s) = intake.scale.take() {
+            // A baseline makes its TD rewards when it samples: what the intake saw is the env's.
+            let stored_rewards_are_td =
+                learner_cfg.reward_source == RewardSource::Env || learner_cfg.uses_reward_server();
+            if let Some(s) = intake.scale.take().filter(|_| stored_rewards_are_td) {
                 row.set("reward_mean", s.mean)
                     .set("reward_p10", s.p10)
                     .set("reward_p50", s.p50)
@@ -628,6 +798,7 @@ pub fn run(
                 "env_steps": intake.env_steps,
                 "updates": learner.num_updates(),
                 "replay": replay.len(),
+                "skipped_updates": learner.skipped_updates(),
                 "policy_version": schedule.version,
                 "received": &intake.counters,
                 "last_eval_return": schedule.last_eval.as_ref().map(|e| e.mean_return),
@@ -654,6 +825,8 @@ pub fn run(
         updates_per_s: learner.num_updates() as f64 / wall.max(1e-9),
         final_eval: schedule.last_eval,
         malformed: intake.counters.malformed,
+        implausible: intake.counters.implausible,
+        skipped_updates: learner.skipped_updates(),
         policy_path: run_dir.root().join("policy.safetensors"),
         best_policy_path: schedule.best.as_ref().map(|_| run_dir.root().join("best_policy.safetensors")),
         best_at_env_steps: schedule.best.as_ref().map(|b| b.env_steps),
@@ -686,30 +859,37 @@ pub fn read_summary(run_dir: &std::path::Path) -> anyhow::Result<RunSummary> {
     serde_json::from_str(&text).with_context(|| format!("{} is not a run summary", path.display()))
 }
 
-/// `cemd-learner run`: a config file and flags that override it.
+/// `cemd-learner run`: a [`RunConfig`] (`[learner]` and `[service]`) from a file, shorthand flags
+/// and `--set` (`cemd_fabric::settings`), e.g. `--set learner.batch_size=512`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
-    /// A learner config (TOML) with `[learner]` and `[service]` tables ([`RunConfig`]).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub settings: cemd_fabric::settings::SettingsArgs,
+    /// `service.run`.
     #[arg(long)]
     pub run: Option<String>,
+    /// `service.env`.
     #[arg(long)]
     pub env: Option<String>,
+    /// `service.demos`.
     #[arg(long)]
     pub demos: Option<PathBuf>,
+    /// `learner.variant`.
     #[arg(long, value_enum)]
     pub variant: Option<crate::Variant>,
+    /// `learner.reward_source`.
     #[arg(long, value_enum)]
     pub reward_source: Option<RewardSource>,
-    /// Env steps to learn from.
+    /// `service.total_env_steps`: env steps to learn from.
     #[arg(long)]
     pub steps: Option<u64>,
+    /// `learner.seed`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// `service.run_dir`.
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// Resume from `<run_dir>/checkpoint`.
+    /// `service.resume=true`: resume from `<run_dir>/checkpoint`.
     #[arg(long)]
     pub resume: bool,
     #[command(flatten)]
@@ -718,38 +898,19 @@ pub struct RunArgs {
 
 impl RunArgs {
     pub fn resolve(&self) -> anyhow::Result<RunConfig> {
-        let mut c: RunConfig = match &self.config {
-            Some(path) => cemd_proto::config_file::load_toml(path)?,
-            None => RunConfig::default(),
-        };
-        if let Some(v) = &self.run {
-            c.service.run = v.clone();
-        }
-        if let Some(v) = &self.env {
-            c.service.env = v.clone();
-        }
-        if let Some(v) = &self.demos {
-            c.service.demos = Some(v.clone());
-        }
-        if let Some(v) = self.variant {
-            c.learner.variant = v;
-        }
-        if let Some(v) = self.reward_source {
-            c.learner.reward_source = v;
-        }
-        if let Some(v) = self.steps {
-            c.service.total_env_steps = v;
-        }
-        if let Some(v) = self.seed {
-            c.learner.seed = v;
-        }
-        if let Some(v) = &self.run_dir {
-            c.service.run_dir = v.clone();
-        }
-        if self.resume {
-            c.service.resume = true;
-        }
-        Ok(c)
+        use cemd_fabric::settings::assign;
+        let shorthands = [
+            self.run.as_ref().map(|v| assign("service.run", v)),
+            self.env.as_ref().map(|v| assign("service.env", v)),
+            self.demos.as_ref().map(|v| assign("service.demos", v)),
+            self.variant.map(|v| assign("learner.variant", v)),
+            self.reward_source.map(|v| assign("learner.reward_source", v)),
+            self.steps.map(|v| assign("service.total_env_steps", v)),
+            self.seed.map(|v| assign("learner.seed", v)),
+            self.run_dir.as_ref().map(|v| assign("service.run_dir", v)),
+            self.resume.then(|| assign("service.resume", true)),
+        ];
+        Ok(self.settings.resolve(RunConfig::default(), shorthands.into_iter().flatten().collect())?)
     }
 }
 
@@ -765,7 +926,6 @@ mod tests {
             stream: StreamId { actor: 1, incarnation: 9, episode: 4 },
             first_step,
             policy_version: 2,
-            evaluation: false,
             obs_dim,
             act_dim: 1,
             observations: vec![0.5; steps * o],
@@ -775,20 +935,51 @@ mod tests {
             terminated: false,
             truncated: ends,
         };
-        let batch = RewardedBatch { transitions, r_g: vec![1.5; steps], r_ub: vec![2.5; steps] };
+        let batch = RewardedBatch {
+            transitions,
+            r_g: vec![1.5; steps],
+            r_ub: vec![2.5; steps],
+            expert: fingerprint(20),
+        };
+        Delivery { key: "cemd/r/rewarded/1".into(), payload: encode(&batch) }
+    }
+
+    /// The fingerprint of an expert set of every `subsample`-th step, T = 1000.
+    fn fingerprint(subsample: usize) -> ExpertFingerprint {
+        let expert = ExpertConfig { subsample, ..Default::default() };
+        let reward = RewardConfig::default().with_task_horizon(1000);
+        cemd_reward_server::fingerprint::fingerprint(b"demos", &expert, &reward, 0).unwrap()
+    }
+
+    /// A learner's intake for a task with actions in [-1, 1], horizon 1000 and alpha 5.
+    fn intake() -> Intake {
+        let rules = Plausibility::new(PlausibilityConfig::default())
+            .with_action_bounds(&[-1.0], &[1.0])
+            .with_horizon(1000)
+            .with_reward_scale(5.0);
+        Intake {
+            counters: Counters::default(),
+            rules,
+            expert: None,
+            last_mismatch_log: None,
+            env_steps: 0,
+            by_actor: Default::default(),
+            train_returns: Vec::new(),
+            episodes: Default::default(),
+            scale: Default::default(),
+        }
+    }
+
+    /// `rewarded(3, first_step, steps, ends)` with one change made to the decoded batch.
+    fn altered(first_step: u32, steps: usize, ends: bool, change: impl Fn(&mut RewardedBatch)) -> Delivery {
+        let mut batch = decode::<RewardedBatch>(&rewarded(3, first_step, steps, ends).payload).unwrap();
+        change(&mut batch);
         Delivery { key: "cemd/r/rewarded/1".into(), payload: encode(&batch) }
     }
 
     #[test]
     fn the_intake_counts_every_message_once_and_inserts_only_what_fits() {
-        let mut intake = Intake {
-            counters: Counters::default(),
-            env_steps: 0,
-            by_actor: Default::default(),
-            train_returns: Vec::new(),
-            running_return: Default::default(),
-            scale: Default::default(),
-        };
+        let mut intake = intake();
         let mut replay = ReplayBuffer::new(100, 3, 1);
         intake.take(&rewarded(3, 0, 4, false), RewardSource::Emd, &mut replay);
         intake.take(&rewarded(5, 0, 4, false), RewardSource::Emd, &mut replay);
@@ -807,19 +998,108 @@ mod tests {
     }
 
     #[test]
-    fn an_abandoned_episodes_running_return_is_forgotten() {
-        let Some(long_ago) = Instant::now().checked_sub(Duration::from_secs(600)) else { return };
-        let mut intake = Intake {
-            counters: Counters::default(),
-            env_steps: 0,
-            by_actor: Default::default(),
-            train_returns: Vec::new(),
-            running_return: [((1, 1, 1), (5.0, long_ago)), ((2, 1, 1), (3.0, Instant::now()))].into(),
-            scale: Default::default(),
+    fn implausible_batches_are_counted_by_rule_and_never_reach_replay() {
+        let mut intake = intake();
+        let mut replay = ReplayBuffer::new(100, 3, 1);
+        let take = |intake: &mut Intake, replay: &mut ReplayBuffer, d: Delivery| {
+            intake.take(&d, RewardSource::Emd, replay);
         };
+        take(&mut intake, &mut replay, rewarded(3, 0, 4, false));
+        // Each of these holds values no actor or reward server makes; each continues the stream,
+        // so only its values refuse it.
+        take(&mut intake, &mut replay, altered(4, 2, false, |b| b.transitions.actions[1] = 1.5));
+        take(&mut intake, &mut replay, altered(6, 2, false, |b| b.r_g[0] = 1e30));
+        take(&mut intake, &mut replay, altered(8, 2, false, |b| b.r_ub[1] = -0.5));
+        take(&mut intake, &mut replay, altered(10, 2, false, |b| b.transitions.observations[4] = 2e4));
+        // Steps that do not continue the stream: a late copy of its first batch, a jump ahead.
+        take(&mut intake, &mut replay, rewarded(3, 0, 4, false));
+        take(&mut intake, &mut replay, rewarded(3, 50, 2, false));
+        // Another episode running past the task's horizon.
+        take(&mut intake, &mut replay, altered(999, 2, false, |b| b.transitions.stream.episode = 5));
+        // The real stream goes on where the refused batches left it, and ends.
+        take(&mut intake, &mut replay, rewarded(3, 12, 2, true));
+        // A late copy of its last batch.
+        take(&mut intake, &mut replay, rewarded(3, 12, 2, true));
+
+        let c = &intake.counters;
+        assert_eq!((c.received, c.accepted, c.malformed, c.implausible), (10, 2, 0, 8), "{c:?}");
+        let by_reason: Vec<(&str, u64)> =
+            c.implausible_by_reason.iter().map(|(r, n)| (r.as_str(), *n)).collect();
+        assert_eq!(
+            by_reason,
+            vec![
+                ("actions_out_of_bounds", 1),
+                ("after_episode_end", 1),
+                ("observations_out_of_bounds", 1),
+                ("past_horizon", 1),
+                ("r_g_out_of_bounds", 1),
+                ("r_ub_out_of_bounds", 1),
+                ("step_jump", 2),
+            ]
+        );
+        assert_eq!((intake.env_steps, replay.len()), (6, 6), "the accepted batches' steps only");
+        assert_eq!(intake.by_actor.get(&1), Some(&6), "the pace counts only what replay took");
+        assert_eq!(intake.train_returns, vec![12.0], "the accepted steps' env reward");
+        let scale = intake.scale.take().unwrap();
+        assert_eq!(scale.p90, 1.5, "no refused reward reached the TD rewards");
+    }
+
+    #[test]
+    fn batches_rewarded_against_another_expert_set_are_refused_counted_and_named() {
+        let mut intake = Intake { expert: Some(fingerprint(20)), ..intake() };
+        let mut replay = ReplayBuffer::new(100, 3, 1);
+        intake.take(&rewarded(3, 0, 4, false), RewardSource::Emd, &mut replay);
+        let other = altered(4, 2, false, |b| b.expert = fingerprint(10));
+        intake.take(&other, RewardSource::Emd, &mut replay);
+        intake.take(&other, RewardSource::Emd, &mut replay);
+        let c = &intake.counters;
+        assert_eq!((c.received, c.accepted, c.malformed), (3, 1, 2), "{c:?}");
+        assert_eq!(c.malformed_by_reason.get(EXPERT_SET_MISMATCH), Some(&2), "{c:?}");
+        assert_eq!((intake.env_steps, replay.len()), (4, 4), "no step of another expert set is learned from");
+        // The stream goes on with the next batch of the right expert set.
+        intake.take(&rewarded(3, 4, 2, true), RewardSource::Emd, &mut replay);
+        assert_eq!((intake.counters.accepted, replay.len()), (2, 6));
+        // What the learner logs names both settings.
+        let theirs = fingerprint(10);
+        let err = theirs.expect_same(&fingerprint(20)).unwrap_err().to_string();
+        assert!(err.contains("differs in subsample"), "{err}");
+        assert!(err.contains("reward server: demos sha256") && err.contains("subsample 10,"), "{err}");
+        assert!(err.contains("learner: demos sha256") && err.contains("subsample 20,"), "{err}");
+    }
+
+    #[test]
+    fn the_task_sets_t_start_steps_and_action_bounds_unless_the_config_does() {
+        let spec = |name: &str| cemd_actor::envs::make(name).unwrap().spec().clone();
+        let swingup = RunConfig::default().for_task(&spec("pendulum-swingup"));
+        assert_eq!(swingup.service.reward.horizon, Some(250));
+        assert_eq!(swingup.service.rate.min_inserts, Some(1_000));
+        assert_eq!(swingup.learner.action_bounds, ActionBounds::Symmetric(1.0));
+        let hopper = RunConfig::default().for_task(&spec("hopper"));
+        assert_eq!(
+            (hopper.service.reward.horizon, hopper.service.rate.min_inserts),
+            (Some(1000), Some(25_000))
+        );
+        let mut explicit = RunConfig::default();
+        explicit.service.reward.horizon = Some(400);
+        explicit.service.rate.min_inserts = Some(5_000);
+        let explicit = explicit.for_task(&spec("hopper"));
+        assert_eq!(
+            (explicit.service.reward.horizon, explicit.service.rate.min_inserts),
+            (Some(400), Some(5_000))
+        );
+        assert!(RunConfig::default().check().is_err(), "an unresolved T cannot run");
+        assert!(hopper.check().is_ok());
+    }
+
+    #[test]
+    fn an_abandoned_episode_is_forgotten() {
+        let Some(long_ago) = Instant::now().checked_sub(Duration::from_secs(600)) else { return };
+        let mut intake = intake();
+        let episode = |last_seen| EpisodeIntake { env_return: 5.0, next_step: 7, ended: false, last_seen };
+        intake.episodes = [((1, 1, 1), episode(long_ago)), ((2, 1, 1), episode(Instant::now()))].into();
         intake.forget_abandoned(ABANDONED_AFTER);
-        assert_eq!(intake.running_return.len(), 1);
-        assert!(intake.running_return.contains_key(&(2, 1, 1)));
+        assert_eq!(intake.episodes.len(), 1);
+        assert!(intake.episodes.contains_key(&(2, 1, 1)));
     }
 
     #[test]
@@ -829,9 +1109,14 @@ mod tests {
             service,
         };
         assert!(expert(ServiceConfig { stop_at_return: Some(1000.0), ..Default::default() }).check().is_ok());
+        let task_t = RewardConfig::default().with_task_horizon(1000);
         let imitator = RunConfig {
             learner: LearnerConfig { reward_source: RewardSource::Emd, ..Default::default() },
-            service: ServiceConfig { stop_at_return: Some(1000.0), ..Default::default() },
+            service: ServiceConfig {
+                stop_at_return: Some(1000.0),
+                reward: task_t.clone(),
+                ..Default::default()
+            },
         };
         assert!(imitator.check().unwrap_err().to_string().contains("stop_at_return"));
         for noise in [-0.1, f32::NAN] {
@@ -840,7 +1125,7 @@ mod tests {
         }
         let err = expert(ServiceConfig { eval_every: 0, ..Default::default() }).check().unwrap_err();
         assert!(err.to_string().contains("eval_every"), "{err}");
-        let sharpness = RewardConfig { beta: -1.0, ..Default::default() };
+        let sharpness = RewardConfig { beta: -1.0, ..task_t };
         let imitator = RunConfig {
             learner: LearnerConfig { reward_source: RewardSource::Emd, ..Default::default() },
             service: ServiceConfig { reward: sharpness, ..Default::default() },
@@ -869,6 +1154,8 @@ mod tests {
             updates_per_s: 1.0,
             final_eval: None,
             malformed: 0,
+            implausible: 0,
+            skipped_updates: 0,
             policy_path: "run/policy.safetensors".into(),
             best_policy_path: None,
             best_eval: None,

@@ -120,6 +120,39 @@ fn checkpoint_resume_makes_the_same_updates() {
     assert_eq!(ta, tb);
 }
 
+#[test]
+fn rewards_of_1e30_that_got_into_replay_never_make_the_weights_non_finite() {
+    // What a disabled plausibility check lets through: a few finite but absurd rewards.
+    let mut replay = replay_with_env_equal_to_rg();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for i in 0..10u32 {
+        let obs: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let transition = Transition {
+            actor: 7,
+            episode: 0,
+            step: i,
+            obs: &obs,
+            action: &[0.5, -0.5],
+            next_obs: &obs,
+            r_g: 1e30,
+            r_ub: 1e30,
+            env_reward: 0.0,
+            terminal: false,
+        };
+        replay.push(transition).unwrap();
+    }
+    let mut learner = Learner::new(&small_config(Variant::Cemd4, 5), 4, 2).unwrap();
+    let mut made = 0;
+    for _ in 0..200 {
+        made += u64::from(learner.update(&replay).unwrap());
+    }
+    assert!(learner.skipped_updates() > 0, "a 1e30 reward was sampled and its update skipped");
+    assert_eq!(learner.num_updates(), made, "only the updates made are counted as updates");
+    assert!(made > 150, "most minibatches hold no poisoned reward: {made} of 200 made");
+    let bytes = learner.export_policy(made).expect("the policy stays finite");
+    cemd_proto::policy::PolicyNet::from_safetensors(&bytes).expect("and loads");
+}
+
 /// A service run's progress record, for checkpoint tests.
 fn progress(updates: u64, env_steps: u64) -> Progress {
     Progress {
@@ -135,6 +168,7 @@ fn progress(updates: u64, env_steps: u64) -> Progress {
         csv_rows: 0,
         wall_s: 1.5,
         malformed: 0,
+        implausible: 0,
         train_returns: vec![3.0],
         finished: false,
     }
@@ -387,19 +421,73 @@ fn learns_a_point_mass_across_three_seeds() {
 }
 
 #[test]
-fn config_args_apply_file_then_flags() {
-    use cemd_learner::config::ConfigArgs;
+fn run_settings_apply_file_then_shorthands_then_set() {
+    use clap::Parser;
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        run: cemd_learner::service::RunArgs,
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("learner.toml");
-    std::fs::write(&path, "variant = \"cemd3\"\nseed = 4\n").unwrap();
-    let args =
-        ConfigArgs { config_file: Some(path), seed: Some(9), lambda_ub: Some(0.5), ..ConfigArgs::default() };
-    let cfg = args.resolve().unwrap();
-    assert_eq!(cfg.seed, 9);
-    assert_eq!(cfg.variant, Variant::Custom);
-    // The free weights start from the file's preset (cemd3: lambda_lb 0.3, n 6).
-    let w = cfg.loss_weights();
-    assert_eq!((w.lambda_ub, w.lambda_lb, w.n_step), (0.5, 0.3, 6));
-    let bad = ConfigArgs { gamma: Some(2.0), ..ConfigArgs::default() };
-    assert!(bad.resolve().is_err());
+    std::fs::write(&path, "[learner]\nvariant = \"cemd3\"\nseed = 4\nbatch_size = 64\n").unwrap();
+    let parse = |extra: &[&str]| {
+        let mut argv = vec!["t", "--config", path.to_str().unwrap()];
+        argv.extend_from_slice(extra);
+        Cli::try_parse_from(argv).unwrap().run.resolve()
+    };
+    let cfg = parse(&[
+        "--seed",
+        "9",
+        "--resume",
+        "--set",
+        "learner.variant=custom",
+        "--set",
+        "learner.lambda_ub=0.5",
+        "--set",
+        "service.resume=false",
+        "--set",
+        "service.rate.updates_per_insert=0.25",
+    ])
+    .unwrap();
+    // The file's batch size stays; the shorthand's seed and the --set values win; false wins over
+    // the shorthand's true (later wins).
+    assert_eq!((cfg.learner.seed, cfg.learner.batch_size), (9, 64));
+    assert_eq!(cfg.learner.variant, Variant::Custom);
+    let w = cfg.learner.loss_weights();
+    assert_eq!((w.lambda_ub, w.lambda_lb), (0.5, LearnerConfig::default().lambda_lb));
+    assert!(!cfg.service.resume);
+    assert_eq!(cfg.service.rate.updates_per_insert, 0.25);
+    // Values the config's own checks refuse, and keys it does not have, named.
+    let bad = parse(&["--set", "learner.gamma=2.0"]).unwrap();
+    assert!(bad.learner.validate().is_err());
+    let err = parse(&["--set", "learner.gama=0.9"]).unwrap_err().to_string();
+    assert!(err.contains("gama"), "{err}");
+}
+
+#[test]
+fn on_a_one_sided_mjcf_robot_the_policy_spans_each_motors_own_range() {
+    let task = concat!("mjcf:", env!("CARGO_MANIFEST_DIR"), "/../actor/tests/data/one_sided_ctrlrange.xml");
+    let mut env = cemd_actor::envs::make(task).unwrap();
+    let spec = env.spec().clone();
+    // What the learner service does with the task: its box, per dimension.
+    let config = RunConfig::default().for_task(&spec);
+    let cfg =
+        LearnerConfig { action_bounds: config.learner.action_bounds, ..small_config(Variant::Cemd4, 1) };
+    let learner = Learner::new(&cfg, spec.obs_dim, spec.act_dim).unwrap();
+    let (net, _) =
+        cemd_proto::policy::PolicyNet::from_safetensors(&learner.export_policy(1).unwrap()).unwrap();
+    let box_ = net.spec().action_box().unwrap();
+    assert_eq!(
+        (box_.low(), box_.high()),
+        (&[0.0, -3.0][..], &[2.0, 1.0][..]),
+        "the box the actors' actions span"
+    );
+    // An untrained actor acts near the middle of each range (tanh near 0), not near 0.
+    let record = cemd_actor::evaluate::run_episode(env.as_mut(), Some(&net), 0.0, 3).unwrap();
+    let steps = record.steps() as f32;
+    for (d, center) in [(0, 1.0f32), (1, -1.0)] {
+        let mean = record.actions.iter().skip(d).step_by(2).sum::<f32>() / steps;
+        assert!((mean - center).abs() < 0.5, "motor {d}: mean action {mean}, the range's middle {center}");
+    }
 }

@@ -198,8 +198,17 @@ impl<T: Scalar> Demonstrations<T> {
     pub fn read_npz_as(path: impl AsRef<Path>) -> Result<Self, DemosError> {
         let path = path.as_ref();
         let name = path.display().to_string();
+        let file =
+            std::fs::File::open(path).map_err(|e| DemosError::new(name.clone(), DemosProblem::Io(e)))?;
+        Self::read_npz_from(io::BufReader::new(file), &name)
+    }
+
+    /// Reads and validates an NPZ archive from `reader` (bytes in memory, a file); `source_name`
+    /// names it in errors.
+    pub fn read_npz_from<R: io::Read + io::Seek>(reader: R, source_name: &str) -> Result<Self, DemosError> {
+        let name = source_name.to_string();
         let fail = |problem| DemosError::new(name.clone(), problem);
-        let mut archive = NpzArchive::open(path).map_err(|e| fail(DemosProblem::Io(e)))?;
+        let mut archive = NpzArchive::new(reader).map_err(|e| fail(DemosProblem::Io(e)))?;
 
         let (obs_shape, observations) = read_floats(&mut archive, "observations", 2).map_err(fail)?;
         let (act_shape, actions) = read_floats(&mut archive, "actions", 2).map_err(fail)?;
@@ -295,6 +304,16 @@ fn open_array<'a, R: io::Read + io::Seek>(
     if array.shape().len() != rank {
         return Err(DemosProblem::WrongRank { key, shape: array.shape().to_vec(), expected: rank });
     }
+    // The reader counts `product(shape)` values, wrapping where the product overflows: a header
+    // whose product does not fit would read fewer values than its shape says.
+    let fits =
+        array.shape().iter().try_fold(1u64, |n, &d| n.checked_mul(d)).and_then(|n| usize::try_from(n).ok());
+    if fits.is_none_or(|n| n.checked_mul(8).is_none()) {
+        return Err(DemosProblem::LengthMismatch(format!(
+            "array `{key}` has shape {:?}, whose size does not fit in memory",
+            array.shape()
+        )));
+    }
     Ok(array)
 }
 
@@ -311,6 +330,12 @@ fn read_as<T: Deserialize + Copy, R: io::Read>(
     let values: Vec<T> = reader.collect::<io::Result<_>>().map_err(DemosProblem::Io)?;
     if order == Order::Fortran && shape.len() == 2 {
         let (rows, cols) = (shape[0] as usize, shape[1] as usize);
+        if rows.checked_mul(cols) != Some(values.len()) {
+            return Err(DemosProblem::LengthMismatch(format!(
+                "a {rows} x {cols} array holds {} values",
+                values.len()
+            )));
+        }
         let mut c_order = Vec::with_capacity(values.len());
         for r in 0..rows {
             c_order.extend((0..cols).map(|c| values[c * rows + r]));
@@ -568,5 +593,57 @@ mod tests {
         assert!(matches!(err.problem, DemosProblem::EmptyEpisode { .. }));
         let err = Demonstrations::new(1, 0, vec![f32::NAN], vec![], vec![1], None).unwrap_err();
         assert!(matches!(err.problem, DemosProblem::NonFinite { .. }));
+    }
+
+    /// An NPY file of `header` (a Python dict literal) and raw `data`.
+    fn npy(header: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = header.to_string();
+        while !(10 + h.len() + 1).is_multiple_of(64) {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend((h.len() as u16).to_le_bytes());
+        out.extend(h.bytes());
+        out.extend(data);
+        out
+    }
+
+    /// An NPZ archive in memory holding `arrays` (name, NPY bytes).
+    fn npz(arrays: &[(&str, Vec<u8>)]) -> Vec<u8> {
+        let mut npz = NpzWriter::new(io::Cursor::new(Vec::new()));
+        for (name, bytes) in arrays {
+            npz.zip_writer().start_file(format!("{name}.npy"), Default::default()).unwrap();
+            io::Write::write_all(npz.zip_writer(), bytes).unwrap();
+        }
+        npz.zip_writer().finish().unwrap().into_inner()
+    }
+
+    #[test]
+    fn fortran_arrays_are_transposed_and_shapes_that_overflow_refused() {
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let fortran = |shape: &str, data: &[u8]| {
+            npy(&format!("{{'descr': '<f4', 'fortran_order': True, 'shape': {shape}, }}"), data)
+        };
+        let ends = npy("{'descr': '<i8', 'fortran_order': False, 'shape': (1,), }", &3i64.to_le_bytes());
+        // Column-major [3, 2]: the columns are (0, 2, 4) and (1, 3, 5).
+        let good = npz(&[
+            ("observations", fortran("(3, 2)", &f32s(&[0.0, 2.0, 4.0, 1.0, 3.0, 5.0]))),
+            ("actions", fortran("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+            ("episode_ends", ends.clone()),
+        ]);
+        let demos = Demonstrations::<f32>::read_npz_from(io::Cursor::new(good), "good").unwrap();
+        assert_eq!(demos.observations, vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(demos.actions, vec![7.0, 8.0, 9.0]);
+        // 2^32 x 2^32 values wrap to 0 in the reader's count: refused, not transposed out of bounds.
+        for shape in ["(4294967296, 4294967296)", "(2, 9223372036854775808)", "(3, 6148914691236517206)"] {
+            let bad = npz(&[
+                ("observations", fortran(shape, &[])),
+                ("actions", fortran("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+                ("episode_ends", ends.clone()),
+            ]);
+            let err = Demonstrations::<f32>::read_npz_from(io::Cursor::new(bad), "bad").unwrap_err();
+            assert!(matches!(err.problem, DemosProblem::LengthMismatch(_)), "{shape}: {err}");
+        }
     }
 }

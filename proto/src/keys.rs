@@ -106,6 +106,11 @@ impl Keys {
         format!("cemd/{}/alive/{}/*", self.run, component.as_str())
     }
 
+    /// The reward server's queryable: a rollout in (JSON), its EMD score out.
+    pub fn score(&self) -> String {
+        format!("cemd/{}/score", self.run)
+    }
+
     /// The actor id at the end of a `transitions/<actor>` or `rewarded/<actor>` key.
     pub fn actor_of(key: &str) -> Option<u32> {
         key.rsplit('/').next()?.parse().ok()

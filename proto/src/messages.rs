@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::expert_fingerprint::ExpertFingerprint;
 use crate::wire::{check_finite, check_len, DecodeError, Message, MessageKind};
 
 /// Most steps one batch may carry (an episode of the longest horizon, with room to spare).
@@ -28,8 +29,6 @@ pub struct TransitionBatch {
     pub first_step: u32,
     /// Version of the policy that chose these actions (0: uniform random warm-up).
     pub policy_version: u64,
-    /// Evaluation episodes (deterministic policy) are scored but never enter replay.
-    pub evaluation: bool,
     pub obs_dim: u32,
     pub act_dim: u32,
     /// Row-major `[steps, obs_dim]`.
@@ -127,6 +126,9 @@ pub struct RewardedBatch {
     pub r_g: Vec<f32>,
     /// Upper-bound (lower-bound coupling) reward per step.
     pub r_ub: Vec<f32>,
+    /// The expert set and reward mapping these rewards were computed with (the learner refuses a
+    /// batch whose fingerprint is not its own).
+    pub expert: ExpertFingerprint,
 }
 
 impl Message for RewardedBatch {
@@ -138,7 +140,8 @@ impl Message for RewardedBatch {
         check_len("r_g", self.r_g.len(), steps)?;
         check_len("r_ub", self.r_ub.len(), steps)?;
         check_finite("r_g", &self.r_g)?;
-        check_finite("r_ub", &self.r_ub)
+        check_finite("r_ub", &self.r_ub)?;
+        self.expert.validate()
     }
 }
 
@@ -254,6 +257,7 @@ pub mod metrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::expert_fingerprint::tests::fingerprint;
     use crate::wire::{decode, encode, FORMAT_VERSION};
 
     pub(crate) fn batch(steps: usize) -> TransitionBatch {
@@ -262,7 +266,6 @@ mod tests {
             stream: StreamId { actor: 1, incarnation: 9, episode: 4 },
             first_step: 10,
             policy_version: 2,
-            evaluation: false,
             obs_dim: 3,
             act_dim: 2,
             observations: (0..steps * 3).map(|i| i as f32).collect(),
@@ -278,7 +281,8 @@ mod tests {
     fn every_message_round_trips() {
         let b = batch(5);
         assert_eq!(decode::<TransitionBatch>(&encode(&b)).unwrap(), b);
-        let r = RewardedBatch { transitions: b, r_g: vec![0.5; 5], r_ub: vec![0.7; 5] };
+        let r =
+            RewardedBatch { transitions: b, r_g: vec![0.5; 5], r_ub: vec![0.7; 5], expert: fingerprint() };
         assert_eq!(decode::<RewardedBatch>(&encode(&r)).unwrap(), r);
         let p = PolicyWeights { run: "r".into(), version: 3, learner_step: 100, safetensors: vec![1, 2, 3] };
         assert_eq!(decode::<PolicyWeights>(&encode(&p)).unwrap(), p);
@@ -350,18 +354,69 @@ mod tests {
             decode::<TransitionBatch>(&encode(&b)),
             Err(DecodeError::Invalid { field: "run", .. })
         ));
-        let r = RewardedBatch { transitions: batch(4), r_g: vec![0.0; 3], r_ub: vec![0.0; 4] };
+        let r = RewardedBatch {
+            transitions: batch(4),
+            r_g: vec![0.0; 3],
+            r_ub: vec![0.0; 4],
+            expert: fingerprint(),
+        };
         assert!(matches!(
             decode::<RewardedBatch>(&encode(&r)),
             Err(DecodeError::Invalid { field: "r_g", .. })
         ));
-        let r = RewardedBatch { transitions: batch(4), r_g: vec![0.0; 4], r_ub: vec![f32::INFINITY; 4] };
+        let r = RewardedBatch {
+            transitions: batch(4),
+            r_g: vec![0.0; 4],
+            r_ub: vec![f32::INFINITY; 4],
+            expert: fingerprint(),
+        };
         assert_eq!(
             decode::<RewardedBatch>(&encode(&r)),
             Err(DecodeError::NonFinite { field: "r_ub", index: 0 })
         );
         let p = PolicyWeights { run: "r".into(), version: 0, learner_step: 0, safetensors: vec![1] };
         assert!(decode::<PolicyWeights>(&encode(&p)).is_err());
+    }
+
+    #[test]
+    fn a_rewarded_batch_carries_its_expert_fingerprint_and_older_layouts_are_refused() {
+        let r = RewardedBatch {
+            transitions: batch(2),
+            r_g: vec![1.0; 2],
+            r_ub: vec![1.0; 2],
+            expert: fingerprint(),
+        };
+        assert_eq!(decode::<RewardedBatch>(&encode(&r)).unwrap().expert, fingerprint());
+        let bad = RewardedBatch {
+            expert: ExpertFingerprint { demos_sha256: "not a digest".into(), ..fingerprint() },
+            ..r.clone()
+        };
+        assert!(matches!(
+            decode::<RewardedBatch>(&encode(&bad)),
+            Err(DecodeError::Invalid { field: "expert.demos_sha256", .. })
+        ));
+        // Format 1's rewarded batch had no fingerprint: under its own version it is refused by
+        // version; relabelled as this version it does not decode (it ends early).
+        #[derive(Serialize, Deserialize)]
+        struct RewardedBatchV1 {
+            transitions: TransitionBatch,
+            r_g: Vec<f32>,
+            r_ub: Vec<f32>,
+        }
+        impl Message for RewardedBatchV1 {
+            const KIND: MessageKind = MessageKind::RewardedBatch;
+            fn validate(&self) -> Result<(), DecodeError> {
+                Ok(())
+            }
+        }
+        let old = encode(&RewardedBatchV1 { transitions: r.transitions, r_g: r.r_g, r_ub: r.r_ub });
+        assert!(matches!(decode::<RewardedBatch>(&old), Err(DecodeError::Malformed(_))));
+        let mut as_v1 = old;
+        as_v1[4..6].copy_from_slice(&1u16.to_le_bytes());
+        assert_eq!(
+            decode::<RewardedBatch>(&as_v1),
+            Err(DecodeError::WrongVersion { got: 1, expected: FORMAT_VERSION })
+        );
     }
 
     #[test]

@@ -2,14 +2,20 @@
 //!
 //! The learner trains the actor with candle; actors run it with the pure-Rust forward pass below
 //! (no candle), from the safetensors bytes the learner broadcasts. The network is an MLP:
-//! ReLU hidden layers, then `tanh` scaled per dimension by `max_action` (TD3's actor).
+//! ReLU hidden layers, then `tanh` mapped per dimension onto the task's action box:
+//! `action_center + action_scale * tanh(..)` (TD3's actor, whose box is `[-max_action, max_action]`).
 //!
-//! Encoding (format version [`POLICY_FORMAT_VERSION`]): one safetensors file with, for every layer
-//! `i` (0 = first), `layers.{i}.weight` of shape `[in, out]` (row-major, so `y = x W + b`) and
-//! `layers.{i}.bias` of shape `[out]`, plus `max_action` of shape `[act_dim]`, all f32. The header
-//! metadata has one entry, key `cemd-policy`, whose value is the JSON
-//! `{"format_version":1,"policy_version":N}` (N: the learner's broadcast counter). One entry, so the
-//! same weights and version always encode to the same bytes.
+//! Encoding: one safetensors file with, for every layer `i` (0 = first), `layers.{i}.weight` of shape
+//! `[in, out]` (row-major, so `y = x W + b`) and `layers.{i}.bias` of shape `[out]`, plus
+//! `max_action` of shape `[act_dim]` (the scale: the box's half range), all f32. The header metadata
+//! has one entry, key `cemd-policy`, whose value is the JSON `{"format_version":V,"policy_version":N}`
+//! (N: the learner's broadcast counter). One entry, so the same weights and version always encode
+//! to the same bytes.
+//!
+//! Version 1 has no center (a symmetric box); version 2 adds `action_center` of shape `[act_dim]`.
+//! A policy with a symmetric box is written as version 1, byte for byte what builds before
+//! per-dimension boxes wrote and read; one with an offset box as version 2, which those builds
+//! refuse rather than run without its offset.
 
 use std::collections::HashMap;
 
@@ -17,10 +23,14 @@ use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
 
+use crate::action_bounds::ActionBox;
+
 /// The metadata key that marks a cemd policy.
 pub const POLICY_FORMAT: &str = "cemd-policy";
-/// The encoding version this code writes and the only one it reads.
-pub const POLICY_FORMAT_VERSION: u32 = 1;
+/// The newest encoding: this code reads it and version 1 (see the module doc for which it writes).
+pub const POLICY_FORMAT_VERSION: u32 = 2;
+/// The encoding of a policy whose action box is symmetric (no `action_center` tensor).
+const SYMMETRIC_FORMAT_VERSION: u32 = 1;
 
 /// Why policy bytes or a policy call were refused.
 #[derive(Debug, thiserror::Error)]
@@ -31,7 +41,7 @@ pub enum PolicyError {
     BadMetadata(String),
     #[error("not a cemd policy: the safetensors metadata has no `{POLICY_FORMAT}` entry")]
     NotAPolicy,
-    #[error("policy format version {found} is not supported (this build reads version {expected})")]
+    #[error("policy format version {found} is not supported (this build reads versions 1 to {expected})")]
     WrongFormatVersion { found: u32, expected: u32 },
     #[error("policy tensor `{0}` is missing")]
     MissingTensor(String),
@@ -56,14 +66,45 @@ pub struct PolicySpec {
     pub act_dim: usize,
     /// Hidden layer widths (TD3: `[256, 256]`).
     pub hidden: Vec<usize>,
-    /// Per-dimension action bound: the output is `tanh(..) * max_action`.
-    pub max_action: Vec<f32>,
+    /// Per dimension, the action box's half range: the output is
+    /// `action_center + action_scale * tanh(..)`.
+    pub action_scale: Vec<f32>,
+    /// Per dimension, the action box's center (all 0 for a symmetric box).
+    pub action_center: Vec<f32>,
 }
 
 impl PolicySpec {
-    /// TD3's 256-256 actor with a unit action bound.
+    /// TD3's 256-256 actor with the unit box `[-1, 1]`.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Self { obs_dim, act_dim, hidden: vec![256, 256], max_action: vec![1.0; act_dim] }
+        Self {
+            obs_dim,
+            act_dim,
+            hidden: vec![256, 256],
+            action_scale: vec![1.0; act_dim],
+            action_center: vec![0.0; act_dim],
+        }
+    }
+
+    /// A network whose output spans `bounds` (its dimension is the action dimension).
+    pub fn with_box(obs_dim: usize, hidden: Vec<usize>, bounds: &ActionBox) -> Self {
+        Self {
+            obs_dim,
+            act_dim: bounds.dim(),
+            hidden,
+            action_scale: bounds.half_range(),
+            action_center: bounds.center(),
+        }
+    }
+
+    /// The box the output spans: `[center - scale, center + scale]` per dimension.
+    pub fn action_box(&self) -> Result<ActionBox, PolicyError> {
+        let low = self.action_center.iter().zip(&self.action_scale).map(|(c, s)| c - s).collect();
+        let high = self.action_center.iter().zip(&self.action_scale).map(|(c, s)| c + s).collect();
+        ActionBox::new(low, high).map_err(|e| PolicyError::BadSpec(e.to_string()))
+    }
+
+    fn is_symmetric(&self) -> bool {
+        self.action_center.iter().all(|&c| c == 0.0)
     }
 
     /// `(in, out)` of every layer, first to last.
@@ -82,17 +123,25 @@ impl PolicySpec {
                 self.obs_dim, self.act_dim, self.hidden
             )));
         }
-        if self.max_action.len() != self.act_dim {
+        for (name, values) in [("action_scale", &self.action_scale), ("action_center", &self.action_center)] {
+            if values.len() != self.act_dim {
+                return Err(PolicyError::BadSpec(format!(
+                    "{name} has {} entries for act_dim {}",
+                    values.len(),
+                    self.act_dim
+                )));
+            }
+        }
+        if self.action_scale.iter().any(|m| !m.is_finite() || *m <= 0.0) {
             return Err(PolicyError::BadSpec(format!(
-                "max_action has {} entries for act_dim {}",
-                self.max_action.len(),
-                self.act_dim
+                "action_scale must be finite and positive, got {:?}",
+                self.action_scale
             )));
         }
-        if self.max_action.iter().any(|m| !m.is_finite() || *m <= 0.0) {
+        if self.action_center.iter().any(|c| !c.is_finite()) {
             return Err(PolicyError::BadSpec(format!(
-                "max_action must be finite and positive, got {:?}",
-                self.max_action
+                "action_center must be finite, got {:?}",
+                self.action_center
             )));
         }
         Ok(())
@@ -189,7 +238,7 @@ impl PolicyNet {
         &self.layers
     }
 
-    /// The deterministic action for `obs`: ReLU hidden layers, `tanh` output times `max_action`.
+    /// The deterministic action for `obs`: ReLU hidden layers, then `center + scale * tanh(..)`.
     pub fn act(&self, obs: &[f32], out: &mut [f32]) -> Result<(), PolicyError> {
         let spec = &self.spec;
         if obs.len() != spec.obs_dim {
@@ -215,8 +264,9 @@ impl PolicyNet {
             x = h;
         }
         last.forward(&x, out);
-        for (o, m) in out.iter_mut().zip(&spec.max_action) {
-            *o = o.tanh() * m;
+        // `tanh * scale + center`, in this order: with center 0 it is `tanh * scale` bit for bit.
+        for ((o, s), c) in out.iter_mut().zip(&spec.action_scale).zip(&spec.action_center) {
+            *o = o.tanh() * s + c;
         }
         Ok(())
     }
@@ -233,7 +283,17 @@ impl PolicyNet {
             ));
             owned.push((format!("layers.{i}.bias"), vec![layer.out_dim], f32_bytes(&layer.bias)));
         }
-        owned.push(("max_action".into(), vec![self.spec.act_dim], f32_bytes(&self.spec.max_action)));
+        owned.push(("max_action".into(), vec![self.spec.act_dim], f32_bytes(&self.spec.action_scale)));
+        let format_version = if self.spec.is_symmetric() {
+            SYMMETRIC_FORMAT_VERSION
+        } else {
+            owned.push((
+                "action_center".into(),
+                vec![self.spec.act_dim],
+                f32_bytes(&self.spec.action_center),
+            ));
+            POLICY_FORMAT_VERSION
+        };
         let views: Vec<(String, TensorView<'_>)> = owned
             .iter()
             .map(|(name, shape, data)| {
@@ -242,7 +302,7 @@ impl PolicyNet {
                 (name.clone(), view)
             })
             .collect();
-        let header = PolicyHeader { format_version: POLICY_FORMAT_VERSION, policy_version: version };
+        let header = PolicyHeader { format_version, policy_version: version };
         let header = serde_json::to_string(&header).expect("a two-integer struct serialises");
         let metadata = HashMap::from([(POLICY_FORMAT.to_string(), header)]);
         safetensors::serialize(views, Some(metadata)).expect("serialising in-memory f32 tensors cannot fail")
@@ -255,7 +315,7 @@ impl PolicyNet {
             header.metadata().as_ref().and_then(|m| m.get(POLICY_FORMAT)).ok_or(PolicyError::NotAPolicy)?;
         let header: PolicyHeader =
             serde_json::from_str(entry).map_err(|e| PolicyError::BadMetadata(e.to_string()))?;
-        if header.format_version != POLICY_FORMAT_VERSION {
+        if !(SYMMETRIC_FORMAT_VERSION..=POLICY_FORMAT_VERSION).contains(&header.format_version) {
             return Err(PolicyError::WrongFormatVersion {
                 found: header.format_version,
                 expected: POLICY_FORMAT_VERSION,
@@ -266,6 +326,26 @@ impl PolicyNet {
         let tensors = SafeTensors::deserialize(bytes)?;
         let max_action = read_f32(&tensors, "max_action", 1)?;
         let act_dim = max_action.1[0];
+        // Version 1 has no center; version 2 must have one (and only it may).
+        let action_center = match (header.format_version, tensors.tensor("action_center").is_ok()) {
+            (SYMMETRIC_FORMAT_VERSION, false) => vec![0.0; act_dim],
+            (SYMMETRIC_FORMAT_VERSION, true) => {
+                return Err(PolicyError::BadMetadata(
+                    "format version 1 has no `action_center`, yet the file holds one".into(),
+                ))
+            }
+            _ => {
+                let (center, shape) = read_f32(&tensors, "action_center", 1)?;
+                if shape != [act_dim] {
+                    return Err(PolicyError::WrongShape {
+                        name: "action_center".into(),
+                        found: shape,
+                        expected: format!("[{act_dim}] (as max_action)"),
+                    });
+                }
+                center
+            }
+        };
         // The layer count is the number of `layers.{i}.weight` tensors present.
         let n_layers = (0..).take_while(|i| tensors.tensor(&format!("layers.{i}.weight")).is_ok()).count();
         if n_layers == 0 {
@@ -302,7 +382,8 @@ impl PolicyNet {
             obs_dim: widths[0],
             act_dim,
             hidden: widths[1..widths.len() - 1].to_vec(),
-            max_action: max_action.0,
+            action_scale: max_action.0,
+            action_center,
         };
         Ok((Self::from_layers(spec, layers)?, version))
     }
@@ -346,7 +427,17 @@ mod tests {
 
     /// A small deterministic network (no RNG dependency in proto: a fixed arithmetic pattern).
     fn small_net() -> PolicyNet {
-        let spec = PolicySpec { obs_dim: 3, act_dim: 2, hidden: vec![4, 5], max_action: vec![1.0, 2.5] };
+        let spec = PolicySpec {
+            obs_dim: 3,
+            act_dim: 2,
+            hidden: vec![4, 5],
+            action_scale: vec![1.0, 2.5],
+            action_center: vec![0.0; 2],
+        };
+        net_of(spec)
+    }
+
+    fn net_of(spec: PolicySpec) -> PolicyNet {
         let layers = spec
             .layer_dims()
             .iter()
@@ -388,7 +479,7 @@ mod tests {
             }
             x = y;
         }
-        let expected: Vec<f32> = x.iter().zip(&net.spec().max_action).map(|(v, m)| v.tanh() * m).collect();
+        let expected: Vec<f32> = x.iter().zip(&net.spec().action_scale).map(|(v, m)| v.tanh() * m).collect();
         let mut out = [0.0; 2];
         net.act(&obs, &mut out).unwrap();
         for (o, e) in out.iter().zip(&expected) {
@@ -459,13 +550,90 @@ mod tests {
             vec![(POLICY_FORMAT, v)]
         }
         assert!(matches!(
-            err(tampered(&net, "x", None, &header(r#"{"format_version":2,"policy_version":1}"#))),
-            PolicyError::WrongFormatVersion { found: 2, expected: 1 }
+            err(tampered(&net, "x", None, &header(r#"{"format_version":3,"policy_version":1}"#))),
+            PolicyError::WrongFormatVersion { found: 3, expected: 2 }
         ));
+        assert!(
+            matches!(
+                err(tampered(&net, "x", None, &header(r#"{"format_version":2,"policy_version":1}"#))),
+                PolicyError::MissingTensor(n) if n == "action_center"
+            ),
+            "version 2 states its center"
+        );
+        assert!(
+            matches!(
+                err(tampered(&net, "action_center", Some((vec![2], vec![1.0; 2])), &[])),
+                PolicyError::BadMetadata(_)
+            ),
+            "version 1 has none"
+        );
         assert!(matches!(err(tampered(&net, "x", None, &[("format", "other")])), PolicyError::NotAPolicy));
         assert!(matches!(
             err(tampered(&net, "x", None, &header(r#"{"format_version":1,"policy_version":"abc"}"#))),
             PolicyError::BadMetadata(_)
         ));
+    }
+
+    /// The box `[0, 2] x [-3, 1]`: an MJCF robot's `ctrlrange="0 2"` and `"-3 1"`.
+    fn offset_net() -> PolicyNet {
+        let bounds = ActionBox::new(vec![0.0, -3.0], vec![2.0, 1.0]).unwrap();
+        net_of(PolicySpec::with_box(3, vec![4, 5], &bounds))
+    }
+
+    #[test]
+    fn an_offset_box_maps_tanh_onto_low_to_high_in_every_dimension() {
+        let net = offset_net();
+        assert_eq!(
+            net.spec().action_box().unwrap(),
+            ActionBox::new(vec![0.0, -3.0], vec![2.0, 1.0]).unwrap()
+        );
+        let (mut lowest, mut highest) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for k in 0..400 {
+            // Observations large enough to saturate tanh at either end.
+            let obs =
+                [((k * 37) % 101) as f32 - 50.0, ((k * 53) % 97) as f32 - 48.0, (k % 7) as f32 * 9.0 - 27.0];
+            let mut out = [0.0; 2];
+            net.act(&obs, &mut out).unwrap();
+            for d in 0..2 {
+                lowest[d] = lowest[d].min(out[d]);
+                highest[d] = highest[d].max(out[d]);
+            }
+        }
+        assert!(lowest[0] >= 0.0 && highest[0] <= 2.0, "[{}, {}] outside [0, 2]", lowest[0], highest[0]);
+        assert!(lowest[1] >= -3.0 && highest[1] <= 1.0, "[{}, {}] outside [-3, 1]", lowest[1], highest[1]);
+        // Both halves of each box are reached, not only the symmetric box's overlap with it.
+        assert!(lowest[0] < 0.5 && highest[0] > 1.5, "[{}, {}]", lowest[0], highest[0]);
+        assert!(lowest[1] < -2.0 && highest[1] > 0.0, "[{}, {}]", lowest[1], highest[1]);
+    }
+
+    #[test]
+    fn an_offset_box_is_written_as_version_2_and_reads_back_exactly() {
+        let net = offset_net();
+        let bytes = net.to_safetensors(9);
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = header.metadata().as_ref().unwrap()[POLICY_FORMAT].clone();
+        assert_eq!(meta, r#"{"format_version":2,"policy_version":9}"#);
+        let (back, version) = PolicyNet::from_safetensors(&bytes).unwrap();
+        assert_eq!((back, version), (net, 9));
+    }
+
+    #[test]
+    fn a_symmetric_box_is_still_written_as_version_1() {
+        let bytes = small_net().to_safetensors(4);
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let meta = header.metadata().as_ref().unwrap()[POLICY_FORMAT].clone();
+        assert_eq!(meta, r#"{"format_version":1,"policy_version":4}"#);
+        assert!(SafeTensors::deserialize(&bytes).unwrap().tensor("action_center").is_err());
+    }
+
+    #[test]
+    fn the_shipped_experts_decode_and_encode_to_their_own_bytes() {
+        for task in ["hopper", "halfcheetah", "inverted-pendulum"] {
+            let path = format!("{}/../experts/{task}/policy.safetensors", env!("CARGO_MANIFEST_DIR"));
+            let bytes = std::fs::read(&path).unwrap();
+            let (net, version) = PolicyNet::from_safetensors(&bytes).unwrap();
+            assert!(net.spec().action_center.iter().all(|&c| c == 0.0), "{task}");
+            assert_eq!(net.to_safetensors(version), bytes, "{task}: re-encoded bytes differ");
+        }
     }
 }

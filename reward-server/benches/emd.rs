@@ -36,7 +36,9 @@ fn greedy_step(c: &mut Criterion) {
         let (demos, obs, act) = data(obs_dim, act_dim);
         let experts = Arc::new(ExpertSet::build(&demos, &ExpertConfig::default(), 0).unwrap());
         assert_eq!(experts.len(), 250);
-        let mut stream = StreamRewarder::new(experts, &RewardConfig::default()).unwrap();
+        // PWIL's T = 1000, a locomotion episode.
+        let mut stream =
+            StreamRewarder::new(experts, &RewardConfig::default().with_task_horizon(1000)).unwrap();
         let id = BenchmarkId::new("N250_episode_of_1000_steps", format!("D{}", obs_dim + act_dim));
         group.bench_function(id, |b| {
             b.iter(|| {

@@ -72,7 +72,7 @@ impl StreamRewarder {
         let mut stream = Self {
             mass,
             alpha: config.alpha,
-            sigma: config.sigma(experts.reward_dim()),
+            sigma: config.sigma(experts.reward_dim())?,
             capacity: vec![0.0; experts.len()],
             closed: vec![0.0; padded],
             open: 0,
@@ -591,7 +591,7 @@ mod tests {
     }
 
     fn exact_mass(horizon: usize) -> RewardConfig {
-        RewardConfig { horizon, mass_epsilon: 0.0, ..Default::default() }
+        RewardConfig { horizon: Some(horizon), mass_epsilon: 0.0, ..Default::default() }
     }
 
     fn close(a: f64, b: f64) -> bool {
@@ -633,7 +633,7 @@ mod tests {
 
     #[test]
     fn rewards_follow_the_mapping() {
-        let config = RewardConfig { alpha: 2.0, beta: 3.0, horizon: 4, mass_epsilon: 0.0 };
+        let config = RewardConfig { alpha: 2.0, beta: 3.0, horizon: Some(4), mass_epsilon: 0.0 };
         let mut s = StreamRewarder::new(experts_1d(&[0.0, 10.0]), &config).unwrap();
         let r = s.step(&[1.0], &[]).unwrap();
         let sigma = 3.0 * 4.0 / 1.0;
@@ -692,7 +692,7 @@ mod tests {
 
     #[test]
     fn pwil_mass_leaves_capacity_after_the_horizon() {
-        let config = RewardConfig { horizon: 10, ..Default::default() };
+        let config = RewardConfig { horizon: Some(10), ..Default::default() };
         let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0, 2.0]), &config).unwrap();
         for _ in 0..10 {
             s.step(&[0.5], &[]).unwrap();
@@ -753,7 +753,7 @@ mod tests {
             let config = ExpertConfig { subsample: rng.random_range(1..4), ..Default::default() };
             let experts = Arc::new(ExpertSet::build(&d, &config, case).unwrap());
             let horizon = rng.random_range(3..40);
-            let reward = RewardConfig { horizon, ..Default::default() };
+            let reward = RewardConfig { horizon: Some(horizon), ..Default::default() };
             let mut s = StreamRewarder::new(Arc::clone(&experts), &reward).unwrap();
             let agent: Vec<Vec<f64>> = (0..horizon)
                 .map(|_| (0..experts.dim()).map(|_| rng.random_range(-2.0..2.0)).collect())
@@ -778,7 +778,7 @@ mod tests {
         let d = Demonstrations::<f64>::new(dim, 0, obs.clone(), vec![], vec![steps], None).unwrap();
         let config = ExpertConfig { subsample: 1, standardize: false, ..Default::default() };
         let experts = Arc::new(ExpertSet::build(&d, &config, 0).unwrap());
-        let reward = RewardConfig { horizon: 60, ..Default::default() };
+        let reward = RewardConfig { horizon: Some(60), ..Default::default() };
         let mut s = StreamRewarder::new(Arc::clone(&experts), &reward).unwrap();
         let agent: Vec<Vec<f64>> = (0..60)
             .map(|t| {
@@ -842,7 +842,9 @@ mod tests {
 
     #[test]
     fn bad_steps_are_refused() {
-        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0]), &RewardConfig::default()).unwrap();
+        let unset = RewardConfig::default();
+        assert!(matches!(StreamRewarder::new(experts_1d(&[0.0, 1.0]), &unset), Err(RewardError::Config(_))));
+        let mut s = StreamRewarder::new(experts_1d(&[0.0, 1.0]), &unset.with_task_horizon(1000)).unwrap();
         assert!(matches!(s.step(&[0.0, 1.0], &[]), Err(RewardError::Dimension { .. })));
         assert!(matches!(s.step(&[f32::INFINITY], &[]), Err(RewardError::NonFinite(_))));
         assert!(matches!(s.step_atom(&[f64::NAN]), Err(RewardError::NonFinite(_))));

@@ -4,6 +4,7 @@
 //! - [`reward`]: the reward configuration and the mapping `r = alpha * exp(-sigma * e)`.
 //! - [`greedy`]: per-episode greedy coupling (paper eq. 3) and its lower bound (eq. 6), one stream each.
 //! - [`exact`]: exact optimal transport between uniform masses (the paper's "true EMD", Table 2).
+//! - [`fingerprint`]: the expert-set fingerprint every rewarded batch carries (file hash, settings).
 //! - [`scale`]: the per-step rewards' mean and quantiles, to see a vanished EMD reward.
 //! - [`score`]: the offline `score` command's computation.
 //! - [`streams`]: per-(actor, episode) stream bookkeeping: in-order batches or the episode is dropped.
@@ -11,10 +12,12 @@
 
 pub mod exact;
 pub mod expert;
+pub mod fingerprint;
 pub mod greedy;
 pub mod reward;
 pub mod scale;
 pub mod score;
+pub mod score_query;
 pub mod service;
 pub mod streams;
 

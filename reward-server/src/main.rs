@@ -57,8 +57,9 @@ struct ScoreArgs {
     /// Seed of the episode shuffle and the subsampling offsets.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Horizon T: each agent atom has mass 1/T - mass_epsilon.
-    #[arg(long, default_value_t = RewardConfig::default().horizon)]
+    /// Horizon T: each agent atom has mass 1/T - mass_epsilon (PWIL's 1000; a task's own horizon
+    /// is what `run --env` uses).
+    #[arg(long, default_value_t = 1000)]
     horizon: usize,
     /// Atoms are observations only.
     #[arg(long)]
@@ -96,8 +97,12 @@ fn main() -> anyhow::Result<()> {
         Command::Score(args) => run_score(args),
         Command::ExactEmd(args) => run_exact_emd(args),
         Command::Run(args) => {
+            let config = args.resolve()?;
+            if args.settings.printed(&config)? {
+                return Ok(());
+            }
             let stop = cemd_fabric::stop_flag()?;
-            cemd_reward_server::service::run(&args.resolve()?, &args.zenoh, stop)
+            cemd_reward_server::service::run(&config, &args.zenoh, stop)
         }
     }
 }
@@ -151,7 +156,7 @@ fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
         reward: RewardConfig {
             alpha: args.alpha,
             beta: args.beta,
-            horizon: args.horizon,
+            horizon: Some(args.horizon),
             mass_epsilon: args.mass_epsilon,
         },
         seed: args.seed,

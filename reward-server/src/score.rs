@@ -64,8 +64,9 @@ pub fn score_with<T: Scalar>(
     }
     let mut stream = StreamRewarder::new(Arc::clone(experts), reward)?;
     let steps = rollout.episode_range(0);
-    if steps.len() > reward.horizon {
-        tracing::warn!(steps = steps.len(), horizon = reward.horizon, "episode is longer than the horizon");
+    let horizon = reward.horizon()?;
+    if steps.len() > horizon {
+        tracing::warn!(steps = steps.len(), horizon, "episode is longer than the horizon");
     }
     let mut report = ScoreReport {
         greedy_cost: Vec::with_capacity(steps.len()),
@@ -109,7 +110,7 @@ mod tests {
         let demos = Demonstrations::new(2, 1, obs, act, vec![10], None).unwrap();
         let mut config = ScoreConfig::default();
         config.expert.subsample = 1;
-        config.reward.horizon = 10;
+        config.reward.horizon = Some(10);
         config.reward.mass_epsilon = 0.0;
         let report = score(&demos, &demos, &config).unwrap();
         assert_eq!(report.greedy_cost.len(), 10);
@@ -153,7 +154,7 @@ mod tests {
             .unwrap();
             let mut config = ScoreConfig { seed: case, ..Default::default() };
             config.expert.subsample = rng.random_range(1..4);
-            config.reward.horizon = horizon;
+            config.reward.horizon = Some(horizon);
             config.reward.mass_epsilon = 0.0;
             let report = score(&demos, &rollout, &config).unwrap();
             assert!(report.emd_exact <= report.emd_greedy + 1e-9, "case {case}: {report:?}");

@@ -7,6 +7,7 @@ use std::collections::{HashMap, HashSet, VecDeque};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use cemd_proto::expert_fingerprint::ExpertFingerprint;
 use cemd_proto::messages::{RewardedBatch, StreamId, TransitionBatch};
 use serde::Serialize;
 
@@ -48,34 +49,22 @@ pub const MAX_CLOSED_STREAMS: usize = 65_536;
 struct Stream {
     rewarder: StreamRewarder,
     next_step: u64,
-    /// Evaluation episodes keep their atoms for the exact EMD at the end.
-    evaluation: Option<(Vec<f32>, Vec<f32>)>,
-    env_return: f64,
-    gap_sum: f64,
     last_seen: Instant,
-}
-
-/// What a finished evaluation episode scored.
-#[derive(Debug, Clone, Serialize, PartialEq)]
-pub struct EvaluationScore {
-    pub stream: StreamId,
-    pub steps: u64,
-    pub env_return: f64,
-    pub emd_exact: f64,
-    pub mean_rg_minus_rub: f64,
 }
 
 /// The result of offering one batch to the table.
 #[derive(Debug)]
 pub enum Outcome {
     /// Boxed: a rewarded batch carries the whole episode slice, a drop only its reason.
-    Rewarded(Box<RewardedBatch>, Option<EvaluationScore>),
+    Rewarded(Box<RewardedBatch>),
     Dropped(DropReason),
 }
 
 pub struct StreamTable {
     expert: Arc<ExpertSet>,
     reward: RewardConfig,
+    /// What every rewarded batch says it was rewarded with.
+    fingerprint: ExpertFingerprint,
     active: HashMap<StreamId, Stream>,
     closed: HashSet<StreamId>,
     /// `closed` in the order of closing, to forget the oldest.
@@ -84,12 +73,19 @@ pub struct StreamTable {
 }
 
 impl StreamTable {
-    pub fn new(expert: Arc<ExpertSet>, reward: RewardConfig) -> Result<Self, RewardError> {
+    /// A table rewarding against `expert` with `reward`; `fingerprint` names both (see
+    /// [`crate::fingerprint`]) on every rewarded batch.
+    pub fn new(
+        expert: Arc<ExpertSet>,
+        reward: RewardConfig,
+        fingerprint: ExpertFingerprint,
+    ) -> Result<Self, RewardError> {
         // Fail on bad constants now, not on the first batch.
         StreamRewarder::new(expert.clone(), &reward)?;
         Ok(StreamTable {
             expert,
             reward,
+            fingerprint,
             active: HashMap::new(),
             closed: HashSet::new(),
             closed_order: VecDeque::new(),
@@ -174,15 +170,7 @@ impl StreamTable {
                 return Ok(self.drop_batch(id, DropReason::MissedStart));
             }
             let rewarder = StreamRewarder::new(self.expert.clone(), &self.reward)?;
-            let evaluation = batch.evaluation.then(|| (Vec::new(), Vec::new()));
-            let stream = Stream {
-                rewarder,
-                next_step: 0,
-                evaluation,
-                env_return: 0.0,
-                gap_sum: 0.0,
-                last_seen: Instant::now(),
-            };
+            let stream = Stream { rewarder, next_step: 0, last_seen: Instant::now() };
             self.active.insert(id, stream);
         }
         let expected = self.active[&id].next_step;
@@ -199,33 +187,17 @@ impl StreamTable {
             let r = stream.rewarder.step(batch.observation(i), batch.action(i))?;
             r_g.push(r.r_g as f32);
             r_ub.push(r.r_ub as f32);
-            stream.gap_sum += r.r_g - r.r_ub;
         }
         stream.next_step += steps as u64;
-        stream.env_return += batch.env_rewards.iter().map(|&r| r as f64).sum::<f64>();
-        if let Some((obs, act)) = stream.evaluation.as_mut() {
-            obs.extend_from_slice(&batch.observations);
-            act.extend_from_slice(&batch.actions);
-        }
         self.stats.rewarded_batches += 1;
         self.stats.rewarded_steps += steps as u64;
-        let mut score = None;
         if batch.ends_episode() {
-            let stream = self.active.remove(&id).expect("stream present");
+            self.active.remove(&id);
             self.close(id);
             self.stats.episodes_completed += 1;
-            if let Some((obs, act)) = stream.evaluation {
-                let n = stream.next_step as usize;
-                score = Some(EvaluationScore {
-                    stream: id,
-                    steps: stream.next_step,
-                    env_return: stream.env_return,
-                    emd_exact: self.expert.exact_emd_of_episode(&obs, &act, n)?,
-                    mean_rg_minus_rub: stream.gap_sum / n.max(1) as f64,
-                });
-            }
         }
-        Ok(Outcome::Rewarded(Box::new(RewardedBatch { transitions: batch, r_g, r_ub }), score))
+        let rewarded = RewardedBatch { transitions: batch, r_g, r_ub, expert: self.fingerprint.clone() };
+        Ok(Outcome::Rewarded(Box::new(rewarded)))
     }
 }
 
@@ -242,7 +214,9 @@ mod tests {
         let demos = Demonstrations::new(2, 1, obs, act, vec![20], None).unwrap();
         let config = ExpertConfig { subsample: 1, ..Default::default() };
         let expert = Arc::new(ExpertSet::build(&demos, &config, 0).unwrap());
-        StreamTable::new(expert, RewardConfig { horizon: 20, ..Default::default() }).unwrap()
+        let reward = RewardConfig { horizon: Some(20), ..Default::default() };
+        let fingerprint = crate::fingerprint::fingerprint(b"demos", &config, &reward, 0).unwrap();
+        StreamTable::new(expert, reward, fingerprint).unwrap()
     }
 
     fn batch(actor: u32, episode: u64, first_step: u32, steps: usize, ends: bool) -> TransitionBatch {
@@ -251,7 +225,6 @@ mod tests {
             stream: StreamId { actor, incarnation: 1, episode },
             first_step,
             policy_version: 1,
-            evaluation: false,
             obs_dim: 2,
             act_dim: 1,
             observations: vec![0.1; steps * 2],
@@ -260,6 +233,18 @@ mod tests {
             env_rewards: vec![1.0; steps],
             terminated: false,
             truncated: ends,
+        }
+    }
+
+    #[test]
+    fn every_rewarded_batch_carries_the_tables_fingerprint() {
+        let mut t = table();
+        for first in [0, 3] {
+            let Outcome::Rewarded(rewarded) = t.offer(batch(1, 1, first, 3, first == 3)).unwrap() else {
+                panic!("a continuing stream is rewarded");
+            };
+            assert_eq!(rewarded.expert, t.fingerprint);
+            assert_eq!((rewarded.expert.horizon, rewarded.expert.subsample), (20, 1));
         }
     }
 

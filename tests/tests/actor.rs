@@ -14,7 +14,7 @@ use zenoh::Wait;
 const ENV: &str = "inverted-pendulum";
 
 fn policy(version: u64, run: &str) -> Vec<u8> {
-    let spec = PolicySpec { obs_dim: 5, act_dim: 1, hidden: vec![4], max_action: vec![1.0] };
+    let spec = PolicySpec { hidden: vec![4], ..PolicySpec::new(5, 1) };
     let scale = version as f32 * 0.1;
     let net =
         PolicyNet::from_layers(spec, vec![(vec![scale; 20], vec![0.0; 4]), (vec![scale; 4], vec![0.0])])

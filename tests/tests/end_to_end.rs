@@ -108,6 +108,12 @@ standardize = false
     let late = returns[returns.len() - 3..].iter().sum::<f64>() / 3.0;
     eprintln!("random {random:.1}, CEMD-4 evaluation returns {returns:?}, late mean {late:.1}");
     assert!(summary["env_steps"].as_u64().unwrap() >= 10000, "{summary}");
+    // What real components send is always plausible, and healthy training never trips the guard.
+    assert_eq!(
+        (summary["implausible"].as_u64(), summary["skipped_updates"].as_u64()),
+        (Some(0), Some(0)),
+        "{summary}"
+    );
     assert!(
         late >= (3.5 * random).max(80.0),
         "CEMD-4 late return {late} is not far beyond random ({random}):\n{csv}"

@@ -1,10 +1,75 @@
 //! `cemd quickstart`, shortened: every phase runs as real processes and leaves the files the
-//! README promises. With 1500 env steps an expert attempt cannot master the balance task (its
-//! first 1000 steps are random actions), so every allowed attempt is made and the best is kept.
+//! README promises. By default the expert is the shipped one; with `--train-expert` and 1500 env
+//! steps an expert attempt cannot master the balance task (its first 1000 steps are random
+//! actions), so every allowed attempt is made and the best is kept.
 
+use std::path::Path;
 use std::time::Duration;
 
 use cemd_tests::{binary, free_port, Process};
+
+fn repo_root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
+}
+
+/// `cemd evaluate` of `policy` on the quickstart's evaluation episodes (seed `seed ^ 0x5EED`), in
+/// a process of its own: the mean return the summary must report.
+fn evaluated_return(policy: &Path, episodes: usize, seed: u64) -> f64 {
+    let out = std::process::Command::new(binary("cemd"))
+        .args(["evaluate", "--env", "inverted-pendulum", "--json", "--policy"])
+        .arg(policy)
+        .args(["--episodes", &episodes.to_string(), "--seed", &(seed ^ 0x5EED).to_string()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "cemd evaluate failed: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["mean_return"].as_f64().unwrap()
+}
+
+#[test]
+fn the_default_quickstart_imitates_the_shipped_expert_from_its_own_demonstrations() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("quickstart");
+    // From the repository root, as the README runs it: the shipped experts are found there.
+    let mut quickstart = Process::start_in(
+        repo_root(),
+        &binary("cemd"),
+        &[
+            "quickstart".to_string(),
+            "--imitation-steps".into(),
+            "2000".into(),
+            "--eval-episodes".into(),
+            "3".into(),
+            "--seed".into(),
+            "5".into(),
+            "--port".into(),
+            free_port().to_string(),
+            "--run-dir".into(),
+            run_dir.to_str().unwrap().into(),
+        ],
+    );
+    let status = quickstart.wait(Duration::from_secs(600));
+    assert!(status.success(), "cemd quickstart failed:\n{}", quickstart.output());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["expert_attempts"], 0, "{summary}");
+    assert!(run_dir.join("expert-1").symlink_metadata().is_err(), "an expert was trained");
+    let shipped = repo_root().join("experts/inverted-pendulum");
+    assert_eq!(
+        std::fs::read(run_dir.join("demos.npz")).unwrap(),
+        std::fs::read(shipped.join("demos.npz")).unwrap(),
+        "the imitation must use the shipped demonstrations as they are"
+    );
+    // The shipped expert's card records 1000 in each of its evaluation episodes.
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped.join("card.json")).unwrap()).unwrap();
+    let expert = summary["expert_return"].as_f64().unwrap();
+    assert!(card.to_string().contains("1000"), "{card}");
+    assert_eq!(expert, 1000.0, "{summary}");
+    let agent = summary["agent_return"].as_f64().unwrap();
+    assert_eq!(agent, evaluated_return(&run_dir.join("cemd4/policy.safetensors"), 3, 5), "{summary}");
+    assert!((summary["normalized_return"].as_f64().unwrap() - agent / 1000.0).abs() < 1e-12);
+}
 
 #[test]
 fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot() {
@@ -12,6 +77,7 @@ fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot
     let run_dir = dir.path().join("quickstart");
     let args: Vec<String> = [
         "quickstart",
+        "--train-expert",
         "--expert-steps",
         "1500",
         "--expert-attempts",
@@ -40,8 +106,12 @@ fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot
         assert!(summary[key].as_f64().is_some_and(f64::is_finite), "{key} missing or not finite: {summary}");
     }
     assert_eq!(summary["expert_attempts"], 2, "{summary}");
-    let ratio = summary["agent_return"].as_f64().unwrap() / summary["expert_return"].as_f64().unwrap();
-    assert!((summary["normalized_return"].as_f64().unwrap() - ratio).abs() < 1e-9, "{summary}");
+    // Both returns as a separate `cemd evaluate` process measures them on the same episodes.
+    let expert = evaluated_return(Path::new(summary["expert_policy"].as_str().unwrap()), 2, 3);
+    let agent = evaluated_return(&run_dir.join("cemd4/policy.safetensors"), 2, 3);
+    assert_eq!(summary["expert_return"].as_f64().unwrap(), expert, "{summary}");
+    assert_eq!(summary["agent_return"].as_f64().unwrap(), agent, "{summary}");
+    assert!((summary["normalized_return"].as_f64().unwrap() - agent / expert).abs() < 1e-9, "{summary}");
     for attempt in ["expert-1", "expert-2"] {
         assert!(run_dir.join(attempt).join("metrics.csv").exists(), "{attempt} left no metrics");
     }

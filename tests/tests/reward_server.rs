@@ -6,26 +6,15 @@ use std::time::Duration;
 
 use cemd_fabric::Outbox;
 use cemd_proto::demos::Demonstrations;
-use cemd_proto::messages::{RewardedBatch, StreamId, TransitionBatch};
+use cemd_proto::messages::{RewardedBatch, TransitionBatch};
 use cemd_proto::wire::{decode, encode, FORMAT_VERSION};
 use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig, StreamRewarder};
-use cemd_tests::{binary, collect, json, Process, Router};
+use cemd_tests::{binary, collect, json, noise, synthetic_batch, Process, Router};
 
 const OBS: usize = 5;
 const ACT: usize = 1;
 const HORIZON: usize = 100;
 const SUBSAMPLE: usize = 10;
-
-/// Deterministic pseudo-random numbers in [-1, 1) (the test needs no RNG crate).
-fn noise(seed: u64, n: usize) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
 
 fn demos() -> Demonstrations {
     let t = 2 * HORIZON;
@@ -33,22 +22,7 @@ fn demos() -> Demonstrations {
 }
 
 fn batch(run: &str, episode: u64, first: u32, steps: usize, last: bool) -> TransitionBatch {
-    let seed = episode * 1000 + first as u64;
-    TransitionBatch {
-        run: run.into(),
-        stream: StreamId { actor: 0, incarnation: 1, episode },
-        first_step: first,
-        policy_version: 0,
-        evaluation: false,
-        obs_dim: OBS as u32,
-        act_dim: ACT as u32,
-        observations: noise(seed, steps * OBS),
-        actions: noise(seed + 1, steps * ACT),
-        next_observations: noise(seed + 2, steps * OBS),
-        env_rewards: vec![1.0; steps],
-        terminated: false,
-        truncated: last,
-    }
+    synthetic_batch(run, (OBS, ACT), episode, first, steps, last)
 }
 
 struct Server {
@@ -95,7 +69,7 @@ fn transitions_become_rewarded_batches_in_order_with_the_library_rewards() {
     // The same rewards from the library, computed here independently of the server.
     let cfg = ExpertConfig { subsample: SUBSAMPLE, ..Default::default() };
     let expert = Arc::new(ExpertSet::build(&server.demos, &cfg, 0).unwrap());
-    let reward = RewardConfig { horizon: HORIZON, ..Default::default() };
+    let reward = RewardConfig { horizon: Some(HORIZON), ..Default::default() };
     let mut rewarder = StreamRewarder::new(expert, &reward).unwrap();
     for (sent, got) in batches.iter().zip(&got) {
         assert_eq!(&got.transitions, sent, "the transitions pass through unchanged");
@@ -175,4 +149,64 @@ fn malformed_messages_are_counted_and_dropped_while_the_run_continues() {
     let last = record.last().expect("reward server metrics");
     assert_eq!(last["received"]["malformed"], 4, "{last}");
     assert_eq!(last["received"]["accepted"], 1, "{last}");
+}
+
+/// One `get` on the score queryable: the reply's JSON, or the error reply's.
+fn ask_score(router: &Router, run: &str, payload: String) -> Result<serde_json::Value, serde_json::Value> {
+    use zenoh::Wait;
+    let replies = router
+        .session
+        .get(format!("cemd/{run}/score"))
+        .payload(payload)
+        .timeout(Duration::from_secs(20))
+        .wait()
+        .unwrap();
+    let reply = replies.recv().expect("no reply from the score queryable");
+    let parse = |b: Vec<u8>| serde_json::from_slice::<serde_json::Value>(&b).unwrap();
+    match reply.result() {
+        Ok(sample) => Ok(parse(sample.payload().to_bytes().into_owned())),
+        Err(e) => Err(parse(e.payload().to_bytes().into_owned())),
+    }
+}
+
+#[test]
+fn the_score_queryable_scores_a_rollout_as_the_library_does_and_refuses_garbage() {
+    let run = "rs-score";
+    let server = start_server(run);
+    let (obs, act) = (noise(11, 60 * OBS), noise(12, 60 * ACT));
+    let rows = |v: &[f32], w: usize| v.chunks(w).map(<[f32]>::to_vec).collect::<Vec<_>>();
+    let query = serde_json::json!({"observations": rows(&obs, OBS), "actions": rows(&act, ACT)});
+    let got = ask_score(&server.router, run, query.to_string()).expect("an error reply to a good query");
+
+    // The library's score of the same episode, against the expert set the server was started with.
+    let config = cemd_reward_server::ScoreConfig {
+        expert: ExpertConfig { subsample: SUBSAMPLE, ..Default::default() },
+        reward: RewardConfig { horizon: Some(HORIZON), ..Default::default() },
+        seed: 0,
+    };
+    let rollout = Demonstrations::new(OBS, ACT, obs, act, vec![60], None).unwrap();
+    let want = cemd_reward_server::score(&server.demos, &rollout, &config).unwrap();
+    let floats = |key: &str| -> Vec<f64> {
+        got[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+    // Equal up to JSON's decimal round trip (serde_json parses the last bit approximately).
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1.0);
+    let same = |got: Vec<f64>, want: &[f64]| {
+        got.len() == want.len() && got.iter().zip(want).all(|(a, b)| close(*a, *b))
+    };
+    assert!(same(floats("r_g"), &want.r_g), "r_g: {got}");
+    assert!(same(floats("greedy_cost"), &want.greedy_cost), "greedy_cost: {got}");
+    assert!(same(floats("lb_cost"), &want.lb_cost), "lb_cost: {got}");
+    assert!(close(got["emd_exact"].as_f64().unwrap(), want.emd_exact), "{got}");
+    assert!(want.emd_exact > 0.0, "{want:?}");
+    assert_eq!(got["expert"]["subsample"], SUBSAMPLE as u64, "{got}");
+
+    // Garbage and a rollout longer than T get error replies naming the problem; the server goes on.
+    let garbage = ask_score(&server.router, run, "{\"observations\": 3}".into()).unwrap_err();
+    assert!(garbage["error"].as_str().unwrap().contains("not a score query"), "{garbage}");
+    let long = serde_json::json!({"observations": vec![vec![0.0; OBS]; HORIZON + 1], "actions": vec![vec![0.0; ACT]; HORIZON + 1]});
+    let too_long = ask_score(&server.router, run, long.to_string()).unwrap_err();
+    assert!(too_long["error"].as_str().unwrap().contains("horizon"), "{too_long}");
+    let again = ask_score(&server.router, run, query.to_string()).unwrap();
+    assert_eq!(again["emd_exact"], got["emd_exact"]);
 }

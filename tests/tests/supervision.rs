@@ -1,46 +1,11 @@
 //! `cemd up` supervises its children: an actor killed with SIGKILL is restarted at once, the
 //! learner killed with SIGKILL comes back from its checkpoint, and the run completes with every
-//! planned evaluation logged once and the restarts counted in `summary.json`.
+//! planned evaluation logged once and the restarts counted in `summary.json`; the memory of
+//! every process is sampled into `rss.csv`.
 
-use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use cemd_tests::{binary, free_port, Process};
-
-/// The pid of the running `cemd component` whose command line names `needle`.
-fn pid_of(needle: &str) -> Option<i32> {
-    for entry in std::fs::read_dir("/proc").ok()? {
-        let path = entry.ok()?.path();
-        let Ok(cmdline) = std::fs::read(path.join("cmdline")) else { continue };
-        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
-        if cmdline.contains(" component ") && cmdline.contains(needle) {
-            return path.file_name()?.to_str()?.parse().ok();
-        }
-    }
-    None
-}
-
-fn kill9(pid: i32) {
-    let status = std::process::Command::new("kill").args(["-s", "KILL", &pid.to_string()]).status().unwrap();
-    assert!(status.success());
-}
-
-fn logged_steps(run_dir: &Path) -> Vec<u64> {
-    let Ok(csv) = std::fs::read_to_string(run_dir.join("metrics.csv")) else { return Vec::new() };
-    let mut lines = csv.lines();
-    let Some(header) = lines.next() else { return Vec::new() };
-    let col = header.split(',').position(|h| h == "env_steps").unwrap();
-    lines.filter_map(|l| l.split(',').nth(col)?.parse::<f64>().ok()).map(|v| v as u64).collect()
-}
-
-fn wait_for_steps(run_dir: &Path, steps: u64, up: &mut Process) {
-    let deadline = Instant::now() + Duration::from_secs(240);
-    while logged_steps(run_dir).last().is_none_or(|&s| s < steps) {
-        assert!(up.is_running(), "cemd up ended early:\n{}", up.output());
-        assert!(Instant::now() < deadline, "no row at {steps} env steps:\n{}", up.output());
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
+use cemd_tests::{binary, component_pid, free_port, kill9, logged_steps, wait_for_steps, Process};
 
 #[test]
 fn killed_actor_and_learner_are_restarted_and_the_run_completes() {
@@ -60,6 +25,7 @@ router = "tcp/127.0.0.1:{port}"
 eval_every = 1000
 eval_episodes = 2
 checkpoint_every = 500
+rss_every_s = 1.0
 [learner]
 reward_source = "env"
 "#,
@@ -73,10 +39,11 @@ reward_source = "env"
     let components = run_dir.join("components");
 
     wait_for_steps(&run_dir, 2000, &mut up);
-    let actor = pid_of(&components.join("actor-0.toml").display().to_string()).expect("actor-0 runs");
+    let actor = component_pid(&components.join("actor-0.toml").display().to_string()).expect("actor-0 runs");
     kill9(actor);
     wait_for_steps(&run_dir, 4000, &mut up);
-    let learner = pid_of(&components.join("learner.toml").display().to_string()).expect("the learner runs");
+    let learner =
+        component_pid(&components.join("learner.toml").display().to_string()).expect("the learner runs");
     kill9(learner);
 
     let status = up.wait(Duration::from_secs(300));
@@ -93,4 +60,13 @@ reward_source = "env"
     }
     let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert!(log.contains("resuming"), "the learner did not resume: {log}");
+    // The memory of every process was sampled along the run, the restarted ones' included.
+    let rss = std::fs::read_to_string(run_dir.join("rss.csv")).unwrap();
+    let mut lines = rss.lines();
+    let header = lines.next().unwrap();
+    assert_eq!(header, "wall_s,env_steps,launcher_kib,learner_kib,actor-0_kib,actor-1_kib", "{rss}");
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.len() >= 5, "{rss}");
+    let full = |row: &Vec<&str>| row[2..].iter().all(|kib| kib.parse::<u64>().is_ok_and(|k| k > 1000));
+    assert!(rows.iter().filter(|r| full(r)).count() >= 3, "{rss}");
 }

@@ -377,7 +377,8 @@ pub fn run_one(
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let metrics = std::fs::read(work.join("metrics.csv")).context("reading the run's metrics.csv")?;
     cemd_proto::durable::write_atomic(&out.join("metrics.csv"), &metrics)?;
-    let mut recorded = config.clone();
+    // The record states what the run used: the task's settings where the plan left them unset.
+    let mut recorded = config.for_task(cemd_actor::envs::make(&config.env)?.spec());
     recorded.run_dir = PathBuf::from(&spec.rel_dir);
     recorded.resume = false;
     cemd_proto::durable::write_atomic(&out.join("config.toml"), toml::to_string(&recorded)?.as_bytes())?;

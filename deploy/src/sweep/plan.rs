@@ -4,8 +4,9 @@
 //! ```toml
 //! name = "smoke"
 //! tasks = ["inverted-pendulum"]
-//! methods = ["cemd1", "cemd4"]   # "td3" (env reward, an expert) or a CEMD preset
-//! seeds = [0, 1]
+//! methods = ["cemd1", "cemd4"]   # "td3" (env reward, an expert), a CEMD preset or a baseline
+//!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac")
+//! seeds = [0, 1]               # or a table per method: { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
 //! env_steps = 3000               # or a table per task: { hopper = 200000, default = 100000 }
 //! demos = "experts"              # experts/<task>/demos.npz, or one file, or a table per task
 //! jobs = 2                       # runs at once (one learner thread each)
@@ -29,21 +30,23 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::UpConfig;
 
-/// Env steps of every run, or per task (`default` for the tasks not named).
+/// One value for every run, or a table by name (a task's or a method's; `default` for the names
+/// not in it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
-pub enum PerTask<T> {
+pub enum PerName<T> {
     All(T),
-    ByTask(BTreeMap<String, T>),
+    ByName(BTreeMap<String, T>),
 }
 
-impl<T: Clone + std::fmt::Debug> PerTask<T> {
-    fn for_task(&self, task: &str, what: &str) -> anyhow::Result<T> {
+impl<T: Clone + std::fmt::Debug> PerName<T> {
+    /// The value for `name` (a `kind`: task or method) of the plan's key `what`.
+    fn of(&self, kind: &str, name: &str, what: &str) -> anyhow::Result<T> {
         match self {
-            PerTask::All(v) => Ok(v.clone()),
-            PerTask::ByTask(map) => {
-                map.get(task).or_else(|| map.get("default")).cloned().with_context(|| {
-                    format!("the plan's `{what}` names no value for task `{task}` (and no `default`)")
+            PerName::All(v) => Ok(v.clone()),
+            PerName::ByName(map) => {
+                map.get(name).or_else(|| map.get("default")).cloned().with_context(|| {
+                    format!("the plan's `{what}` names no value for {kind} `{name}` (and no `default`)")
                 })
             }
         }
@@ -58,12 +61,13 @@ pub struct Plan {
     pub name: String,
     pub tasks: Vec<String>,
     pub methods: Vec<String>,
-    pub seeds: Vec<u64>,
-    pub env_steps: PerTask<u64>,
+    /// Seeds of every method, or per method (the paper runs fewer seeds of its ablations).
+    pub seeds: PerName<Vec<u64>>,
+    pub env_steps: PerName<u64>,
     /// `"experts"` for the shipped `experts/<task>/demos.npz`, a file, or a table per task. Absent:
     /// only methods that need none (`td3`) can run.
     #[serde(default)]
-    pub demos: Option<PerTask<String>>,
+    pub demos: Option<PerName<String>>,
     /// Runs at once (each one learner thread, one reward server, its actors).
     #[serde(default = "default_jobs")]
     pub jobs: usize,
@@ -111,7 +115,8 @@ fn default_port() -> u16 {
 }
 
 /// The methods a plan can name, and what each sets.
-pub const METHODS: &[&str] = &["td3", "cemd1", "cemd2", "cemd3", "cemd4"];
+pub const METHODS: &[&str] =
+    &["td3", "cemd1", "cemd2", "cemd3", "cemd4", "bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"];
 
 /// One run of the sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -154,9 +159,13 @@ impl Plan {
             |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
         anyhow::ensure!(id_ok(&self.name), "name `{}` must be letters, digits, '-', '_' or '.'", self.name);
         anyhow::ensure!(
-            !self.tasks.is_empty() && !self.methods.is_empty() && !self.seeds.is_empty(),
-            "tasks, methods and seeds must each name at least one"
+            !self.tasks.is_empty() && !self.methods.is_empty(),
+            "tasks and methods must each name at least one"
         );
+        for m in &self.methods {
+            let seeds = self.seeds.of("method", m, "seeds")?;
+            anyhow::ensure!(!seeds.is_empty(), "the plan's `seeds` names none for method `{m}`");
+        }
         anyhow::ensure!(self.jobs >= 1, "jobs must be at least 1");
         anyhow::ensure!(self.final_episodes >= 1, "final_episodes must be at least 1");
         for m in &self.methods {
@@ -180,7 +189,7 @@ impl Plan {
     /// The demonstrations of `task`'s runs, if the plan names any.
     pub fn demos_for(&self, task: &str) -> anyhow::Result<Option<PathBuf>> {
         let Some(demos) = &self.demos else { return Ok(None) };
-        let named = demos.for_task(task, "demos")?;
+        let named = demos.of("task", task, "demos")?;
         Ok(Some(if named == "experts" {
             PathBuf::from("experts").join(task).join("demos.npz")
         } else {
@@ -193,9 +202,9 @@ impl Plan {
         let mut runs = Vec::new();
         for task in &self.tasks {
             let demos = self.demos_for(task)?;
-            let steps = self.env_steps.for_task(task, "env_steps")?;
+            let steps = self.env_steps.of("task", task, "env_steps")?;
             for method in &self.methods {
-                for &seed in &self.seeds {
+                for seed in self.seeds.of("method", method, "seeds")? {
                     let mut table = toml::Table::try_from(UpConfig::default())?;
                     merge(&mut table, &self.base);
                     if let Some(t) = self.task.get(task) {
@@ -218,9 +227,10 @@ impl Plan {
                     config.demos = demos.clone();
                     match method.as_str() {
                         "td3" => config.learner.reward_source = RewardSource::Env,
-                        preset => {
+                        variant => {
+                            // A CEMD preset or a baseline: each its `Variant` of the same name.
                             config.learner.reward_source = RewardSource::Emd;
-                            config.learner.variant = <Variant as clap::ValueEnum>::from_str(preset, true)
+                            config.learner.variant = <Variant as clap::ValueEnum>::from_str(variant, true)
                                 .map_err(anyhow::Error::msg)?;
                             if config.demos.is_none() {
                                 bail!("method `{method}` needs demonstrations: the plan names none for `{task}`");
@@ -275,7 +285,7 @@ actors = 1
         assert_eq!(r.config.total_env_steps, 200_000);
         assert_eq!(r.config.actors, 1, "the method's override comes after base");
         assert_eq!(r.config.exploration_noise, 0.2);
-        assert_eq!(r.config.rate.min_inserts, 25_000);
+        assert_eq!(r.config.rate.min_inserts, Some(25_000));
         assert_eq!(r.config.learner.variant, Variant::Cemd4);
         assert_eq!(r.config.demos.as_deref(), Some(Path::new("experts/hopper/demos.npz")));
         assert_eq!(r.rel_dir, PathBuf::from("hopper/cemd4/seed4"));
@@ -283,7 +293,8 @@ actors = 1
         let ip = find("inverted-pendulum", "td3", 3);
         assert_eq!((ip.config.total_env_steps, ip.config.actors), (3000, 3));
         assert_eq!(ip.config.learner.reward_source, RewardSource::Env);
-        assert_eq!(ip.config.rate.min_inserts, 1000, "task overrides stay with their task");
+        assert_eq!(ip.config.rate.min_inserts, None, "task overrides stay with their task");
+        assert_eq!(ip.config.rate.for_task(&ip.task).min_inserts, Some(1000), "the task's preset");
     }
 
     #[test]
@@ -300,5 +311,64 @@ actors = 1
         let e = format!("{:#}", plan("name = \"t\"\ntasks = [\"hopper\", \"ant\"]\nmethods = [\"td3\"]\nseeds = [0]\nenv_steps = { hopper = 5 }\n").unwrap().runs().unwrap_err());
         assert!(e.contains("`ant`"), "{e}");
         assert!(err("methods = [\"td3\"]\ntasks2 = 1\n").contains("tasks2"));
+        let no_seeds = "name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"td3\", \"cemd1\"]\nenv_steps = 10\nseeds = { td3 = [0] }\n";
+        let e = format!("{:#}", plan(no_seeds).unwrap_err());
+        assert!(e.contains("method `cemd1`"), "{e}");
+    }
+
+    #[test]
+    fn every_baseline_is_a_method_of_its_own_variant_without_a_reward_server() {
+        let p = plan(
+            r#"
+name = "t"
+tasks = ["hopper"]
+methods = ["sqil", "bc", "bc-full", "adril", "adril-balanced", "dac", "cemd4"]
+seeds = [0]
+env_steps = 10
+demos = "experts"
+"#,
+        )
+        .unwrap();
+        let runs = p.runs().unwrap();
+        for (method, variant, server) in [
+            ("sqil", Variant::Sqil, false),
+            ("bc", Variant::Bc, false),
+            ("bc-full", Variant::BcFull, false),
+            ("adril", Variant::Adril, false),
+            ("adril-balanced", Variant::AdrilBalanced, false),
+            ("dac", Variant::Dac, false),
+            ("cemd4", Variant::Cemd4, true),
+        ] {
+            let r = runs.iter().find(|r| r.method == method).unwrap();
+            assert_eq!(r.config.learner.variant, variant, "{method}");
+            assert_eq!(r.config.learner.reward_source, RewardSource::Emd, "{method}");
+            assert_eq!(r.config.uses_reward_server(), server, "{method}");
+            assert_eq!(r.config.learner.method_name(), method);
+            assert_eq!(r.config.actor_processes(), if method.starts_with("bc") { 0 } else { 2 }, "{method}");
+        }
+        let without_demos =
+            "name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"sqil\"]\nseeds = [0]\nenv_steps = 10\n";
+        let err = format!("{:#}", plan(without_demos).unwrap().runs().unwrap_err());
+        assert!(err.contains("needs demonstrations"), "{err}");
+    }
+
+    #[test]
+    fn seeds_can_differ_by_method() {
+        let p = plan(
+            r#"
+name = "t"
+tasks = ["hopper"]
+methods = ["cemd1", "cemd2"]
+seeds = { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
+env_steps = 10
+demos = "experts"
+"#,
+        )
+        .unwrap();
+        let seeds = |m: &str| -> Vec<u64> {
+            p.runs().unwrap().iter().filter(|r| r.method == m).map(|r| r.seed).collect()
+        };
+        assert_eq!(seeds("cemd1"), vec![0, 1, 2, 3, 4]);
+        assert_eq!(seeds("cemd2"), vec![0, 1, 2]);
     }
 }

@@ -36,6 +36,12 @@ struct Layout {
     len: usize,
     cursor: usize,
     open_streams: usize,
+    /// Pushes ever made and training episodes ended (absent from snapshots of earlier builds,
+    /// which did not count them: then `len` and 0).
+    #[serde(default)]
+    pushed: Option<u64>,
+    #[serde(default)]
+    episodes_ended: u64,
     /// FNV-1a of every column's bytes in name order.
     checksum: u64,
 }
@@ -90,6 +96,8 @@ impl ReplayBuffer {
             len: self.len,
             cursor: self.cursor,
             open_streams: self.last_slot.len(),
+            pushed: Some(self.pushed),
+            episodes_ended: self.episodes_ended,
             checksum: cemd_proto::durable::fnv1a64(&checksum_input),
         };
         let views: Vec<(&str, TensorView<'_>)> = columns
@@ -223,6 +231,11 @@ impl ReplayBuffer {
             .collect::<HashMap<(u32, u64), u32>>();
         buf.len = n;
         buf.cursor = layout.cursor;
+        buf.pushed = layout.pushed.unwrap_or(n as u64);
+        if buf.pushed < n as u64 {
+            return Err(malformed(format!("{} pushes cannot fill {n} slots", buf.pushed)));
+        }
+        buf.episodes_ended = layout.episodes_ended;
         Ok(buf)
     }
 }
@@ -271,11 +284,20 @@ mod tests {
     fn a_saved_buffer_loads_and_samples_exactly_the_same_batches() {
         let dir = tempfile::tempdir().unwrap();
         for (capacity, pushes) in [(50, 20), (50, 137), (50, 0)] {
-            let buf = filled(capacity, pushes);
+            let mut buf = filled(capacity, pushes);
+            for _ in 0..pushes / 7 {
+                buf.end_episode();
+            }
             let path = dir.path().join("replay.safetensors");
             buf.save(&path).unwrap();
             let mut loaded = ReplayBuffer::load(&path, capacity, 3, 2).unwrap();
             assert_eq!((loaded.len(), loaded.cursor), (buf.len(), buf.cursor));
+            // AdRIL's tags: the insertion index of every slot, and the episodes ended.
+            assert_eq!((loaded.pushed(), loaded.episodes_ended()), (pushes as u64, (pushes / 7) as u64));
+            for slot in 0..loaded.len() {
+                // `filled` writes obs[0] = the insertion index.
+                assert_eq!(loaded.insertion_index(slot) as f32, loaded.obs[slot * 3], "slot {slot}");
+            }
             assert_eq!(loaded.last_slot, buf.last_slot);
             if pushes > 0 {
                 let (a, b) = (sample(&buf, 4), sample(&loaded, 4));

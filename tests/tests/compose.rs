@@ -1,0 +1,394 @@
+//! The docker-compose cluster, secured, from outside: `deploy/compose/build.sh` builds the image
+//! from the release binaries this test run built, `certs.sh` makes the certificates, and a short
+//! run with 3 actors (30000 env steps, 15000 updates) must survive a killed actor container, an
+//! actor killed inside its container and one cut off the network for 10 s, while the router refuses
+//! what the access-control policy forbids. The run is long enough that the learner is still
+//! training when the cut-off actor rejoins (about 40 s after its first update): an actor that
+//! restarts after the learner is gone waits for it, so with a shorter run (12000 steps finished in
+//! about 30 s on a quiet CI machine) the rejoined actor is never heard. Its settings beyond the
+//! compose file's variables come through `CEMD_SET`, as a user's would.
+//!
+//! Without Docker (or debootstrap for the base image) the test says so and passes, except under
+//! CI (`CI=true`, set by `.ci/run`, which installs debootstrap), where it fails.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use cemd_fabric::Inbox;
+use cemd_tests::{binary, free_port, json};
+use zenoh::{Config, Wait};
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// Docker, docker-compose, and the means to build the base image (debootstrap, or the image built).
+fn docker_available() -> bool {
+    let ok = |cmd: &str, args: &[&str]| {
+        Command::new(cmd).args(args).output().map(|o| o.status.success()).unwrap_or(false)
+    };
+    let base = ok("docker", &["image", "inspect", "cemd-base:bookworm"]) || ok("debootstrap", &["--version"]);
+    ok("docker", &["info"]) && ok("docker-compose", &["version"]) && base
+}
+
+/// Runs a command, panicking with its output if it fails; its stdout.
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// One compose project of the test's own (its own network, volume and port), taken down at the end.
+struct Cluster {
+    project: String,
+    run: String,
+    port: u16,
+    certs: tempfile::TempDir,
+}
+
+impl Cluster {
+    fn compose(&self) -> Command {
+        let dir = repo_root().join("deploy/compose");
+        let mut c = Command::new("docker-compose");
+        c.args(["-p", &self.project])
+            .arg("-f")
+            .arg(dir.join("docker-compose.yml"))
+            .arg("-f")
+            .arg(dir.join("docker-compose.secure.yml"))
+            .env("CEMD_RUN", &self.run)
+            .env("CEMD_ENV", "inverted-pendulum")
+            .env("CEMD_STEPS", "30000")
+            // Half an update per env step (15k updates, not 30k: the run is the test's longest
+            // part), and killed actors' open episodes dropped after 20 s, not 120.
+            .env("CEMD_SET", "rate.updates_per_insert=0.5 abandoned_after_s=20")
+            .env("CEMD_PORT", self.port.to_string())
+            .env("CEMD_CERTS", self.certs.path());
+        c
+    }
+
+    fn containers(&self, service: &str) -> Vec<String> {
+        run(self.compose().args(["ps", "-q", service])).lines().map(str::to_string).collect()
+    }
+
+    /// What a failed wait prints: every container's state and the last lines of its log.
+    fn diagnosis(&self) -> String {
+        let mut out = String::new();
+        for service in ["router", "reward-server", "learner", "actor"] {
+            for container in self.containers(service) {
+                let logs = Command::new("docker").args(["logs", "--tail", "25", &container]).output();
+                let text = logs
+                    .map(|o| {
+                        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr)
+                    })
+                    .unwrap_or_default();
+                out += &format!("== {service} {} {:?}\n{text}\n", &container[..12], state_of(&container));
+            }
+        }
+        out
+    }
+
+    fn network(&self) -> String {
+        format!("{}_cemd", self.project)
+    }
+
+    /// A client of the published router port with `role`'s host config from certs.sh.
+    fn client_config(&self, file: &str) -> Config {
+        let mut config = Config::from_file(self.certs.path().join(file)).unwrap();
+        let endpoint = format!("[\"tls/localhost:{}\"]", self.port);
+        config.insert_json5("connect/endpoints", &endpoint).unwrap();
+        config.insert_json5("connect/timeout_ms", "5000").unwrap();
+        config.insert_json5("connect/exit_on_failure", "true").unwrap();
+        config
+    }
+}
+
+impl Cluster {
+    /// Takes the project down (containers, network, volume); what went wrong if it could not.
+    fn down(&self) -> Result<(), String> {
+        let out = self.compose().args(["down", "-v", "--timeout", "2"]).output().map_err(|e| e.to_string())?;
+        let left = Command::new("docker")
+            .args(["ps", "-aq", "--filter", &format!("label=com.docker.compose.project={}", self.project)])
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+            .unwrap_or_default();
+        if out.status.success() && left.is_empty() {
+            Ok(())
+        } else {
+            Err(format!(
+                "`docker-compose down` of {} left containers [{left}]: {}{}",
+                self.project,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ))
+        }
+    }
+
+    /// The router's log since `since` (Docker's own timestamp syntax, RFC 3339).
+    fn router_log_since(&self, since: &str) -> String {
+        let router = self.containers("router").remove(0);
+        let out = Command::new("docker").args(["logs", "--since", since, &router]).output().unwrap();
+        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout)
+    }
+}
+
+/// A panicking test still takes its cluster down (and says so when it cannot); a passing test
+/// calls `down` itself and fails on what is left.
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        if let Err(e) = self.down() {
+            eprintln!("{e}");
+        }
+    }
+}
+
+/// Now, as `docker logs --since` reads it.
+fn docker_now() -> String {
+    run(Command::new("date").args(["-u", "+%Y-%m-%dT%H:%M:%S.%NZ"])).trim().to_string()
+}
+
+fn state_of(container: &str) -> (String, i64) {
+    let out = run(Command::new("docker").args([
+        "inspect",
+        "-f",
+        "{{.State.Status}} {{.State.ExitCode}}",
+        container,
+    ]));
+    let mut parts = out.split_whitespace();
+    (parts.next().unwrap_or("").to_string(), parts.next().and_then(|c| c.parse().ok()).unwrap_or(-1))
+}
+
+#[derive(Default)]
+struct Seen {
+    /// When each actor's transitions, and any of its messages, were last seen.
+    actors: std::collections::BTreeMap<u32, Instant>,
+    heard: std::collections::BTreeMap<u32, Instant>,
+    updates: Vec<u64>,
+    episodes_dropped: u64,
+    policy_refused: u64,
+}
+
+impl Seen {
+    fn absorb(&mut self, inbox: &Inbox) {
+        while let Some(d) = inbox.try_recv() {
+            if let Some(actor) = d.key.rsplit_once("/transitions/").and_then(|(_, id)| id.parse().ok()) {
+                self.actors.insert(actor, Instant::now());
+                continue;
+            }
+            // An actor's metrics come every second even while the rate limiter holds it back.
+            if let Some(actor) = d.key.rsplit_once("/metrics/actor/").and_then(|(_, id)| id.parse().ok()) {
+                self.heard.insert(actor, Instant::now());
+            }
+            let Some(m) = json(&d.payload) else { continue };
+            if d.key.contains("/metrics/learner/") {
+                if let Some(u) = m.get("updates").and_then(|v| v.as_u64()) {
+                    self.updates.push(u);
+                }
+            } else if d.key.contains("/metrics/reward-server/") {
+                if let Some(n) = m.pointer("/streams/episodes_dropped").and_then(|v| v.as_u64()) {
+                    self.episodes_dropped = self.episodes_dropped.max(n);
+                }
+            } else if d.key.contains("/metrics/actor/") {
+                let count = |k: &str| m.pointer(&format!("/policy_messages/{k}")).and_then(|v| v.as_u64());
+                if let Some(n) = count("malformed").zip(count("implausible")).map(|(a, b)| a + b) {
+                    self.policy_refused = self.policy_refused.max(n);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses_intruders() {
+    if !docker_available() {
+        assert!(
+            std::env::var("CI").map(|v| v != "true").unwrap_or(true),
+            "CI=true but Docker, docker-compose or debootstrap is unavailable"
+        );
+        eprintln!(
+            "skipping: docker, docker-compose or debootstrap is unavailable (CI=true makes this a failure)"
+        );
+        return;
+    }
+    // Phases are timed on stderr: the test is one of CI's longest.
+    let started = Instant::now();
+    let phase = |what: &str| eprintln!("[{:>4} s] {what}", started.elapsed().as_secs());
+    let root = repo_root();
+    let bin_dir = binary("cemd").parent().unwrap().to_path_buf();
+    run(Command::new(root.join("deploy/compose/build.sh"))
+        .env("CEMD_SKIP_CARGO", "1")
+        .env("CEMD_BIN_DIR", &bin_dir));
+    let cluster = Cluster {
+        // Unique across machines whose test processes get the same pid on every run (a fresh CI
+        // container): a project name reused would find an earlier run's volume, whose finished run
+        // the learner would resume and end at once.
+        project: format!(
+            "cemdtest{}t{}",
+            std::process::id(),
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_millis()
+                % 100_000_000
+        ),
+        run: "ct".into(),
+        port: free_port(),
+        certs: tempfile::tempdir().unwrap(),
+    };
+    run(Command::new(root.join("deploy/compose/certs.sh")).arg(cluster.certs.path()));
+    // Nothing of an earlier project of that name (its volume would hold a finished run).
+    let _ = cluster.compose().args(["down", "-v", "--timeout", "2"]).output();
+    phase("image built");
+    run(cluster.compose().args(["up", "-d", "--scale", "actor=3"]));
+    phase("cluster up");
+
+    // A monitor from outside, through the published port.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let monitor = loop {
+        match zenoh::open(cluster.client_config("monitor.json5")).wait() {
+            Ok(s) => break s,
+            Err(e) => assert!(Instant::now() < deadline, "the monitor could not connect: {e}"),
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    let inbox = Inbox::subscribe(&monitor, &format!("cemd/{}/**", cluster.run)).unwrap();
+    let mut seen = Seen::default();
+    let wait_for = |seen: &mut Seen, what: &str, secs: u64, done: &dyn Fn(&Seen) -> bool| {
+        let deadline = Instant::now() + Duration::from_secs(secs);
+        while !done(seen) {
+            if Instant::now() > deadline {
+                panic!(
+                    "timed out waiting for {what}: transitions seen from actors {:?}, metrics from {:?}, \
+                     learner updates up to {:?}\n{}",
+                    seen.actors.keys().collect::<Vec<_>>(),
+                    seen.heard.keys().collect::<Vec<_>>(),
+                    seen.updates.iter().max(),
+                    cluster.diagnosis()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(100));
+            seen.absorb(&inbox);
+        }
+    };
+    wait_for(&mut seen, "episodes from 3 actors and learner updates", 180, &|s| {
+        s.actors.len() >= 3 && s.updates.iter().any(|&u| u > 0)
+    });
+    phase("3 actors stepping, the learner updating");
+
+    // Intruders, from outside: no certificate, a wrong password, the actor identity on the policy.
+    let mut wrong = cluster.client_config("local/actor.json5");
+    wrong.insert_json5("transport/auth/usrpwd/password", "\"wrong\"").unwrap();
+    assert!(zenoh::open(wrong).wait().is_err(), "a wrong password connected");
+    let mut no_cert = cluster.client_config("local/actor.json5");
+    no_cert.insert_json5("transport/link/tls/connect_certificate", "\"/dev/null\"").unwrap();
+    no_cert.insert_json5("transport/link/tls/connect_private_key", "\"/dev/null\"").unwrap();
+    assert!(zenoh::open(no_cert).wait().is_err(), "a client without a valid certificate connected");
+    let intruder =
+        zenoh::open(cluster.client_config("local/actor.json5")).wait().expect("the actor identity connects");
+    // The router logs each access decision at trace level, and Docker rotates a container's log
+    // (10 MB x 3 here), so the denial is looked for now, not after the run: the intruder puts until
+    // it is logged (its first puts may go nowhere while it learns who subscribes to the policy).
+    let policy_key = format!("cemd/{}/policy", cluster.run);
+    let denial = format!("unauthorized to Put (ingress) on {policy_key}");
+    let since = docker_now();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !cluster.router_log_since(&since).contains(&denial) {
+        assert!(
+            Instant::now() < deadline,
+            "the router logged no denial of the actor identity's policy put in 60 s of trying"
+        );
+        for _ in 0..10 {
+            let _ = intruder.put(&policy_key, vec![0xA5u8; 64]).wait();
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        seen.absorb(&inbox);
+    }
+    phase("the router denied the intruder's policy puts");
+
+    // Kill one actor container (it stays down: Docker restarts no container it stopped itself);
+    // kill -9 another's process inside (restart: on-failure brings it back); cut a third off the
+    // network for 10 s.
+    let actors = cluster.containers("actor");
+    assert_eq!(actors.len(), 3, "{actors:?}");
+    run(Command::new("docker").args(["kill", &actors[0]]));
+    let kill_inside =
+        r#"for p in /proc/[0-9]*; do grep -q '^cemd' $p/comm 2>/dev/null && kill -9 ${p#/proc/}; done; true"#;
+    run(Command::new("docker").args(["exec", &actors[2], "bash", "-c", kill_inside]));
+    let cut = &actors[1];
+    let cut_id = cemd::node::actor_id_of_host(&cut[..12]);
+    run(Command::new("docker").args(["network", "disconnect", &cluster.network(), cut]));
+    let cut_at = Instant::now();
+    while cut_at.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(100));
+        seen.absorb(&inbox);
+    }
+    run(Command::new("docker").args(["network", "connect", &cluster.network(), cut]));
+    let back = Instant::now();
+    let learner = cluster.containers("learner").remove(0);
+    let deadline = back + Duration::from_secs(120);
+    while seen.heard.get(&cut_id).is_none_or(|&t| t <= back) {
+        if Instant::now() > deadline {
+            let logs = Command::new("docker").args(["logs", "--tail", "60", cut]).output().unwrap();
+            panic!(
+                "timed out waiting for the cut-off actor's messages after it rejoined; it is {:?}, the \
+                 learner {:?}, heard {:?}\n{}{}",
+                state_of(cut),
+                state_of(&learner),
+                seen.heard.keys().collect::<Vec<_>>(),
+                String::from_utf8_lossy(&logs.stdout),
+                String::from_utf8_lossy(&logs.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        seen.absorb(&inbox);
+    }
+    phase("the cut-off actor heard again");
+    // Broken episodes are dropped: the killed actors' open ones once idle for 20 s (CEMD_SET's
+    // `abandoned_after_s`), the cut-off actor's at its gap.
+    wait_for(&mut seen, "the reward server to drop the broken episodes", 120, &|s| s.episodes_dropped >= 1);
+    phase("broken episodes dropped");
+
+    // The run completes: the learner exits 0 and its summary is in the volume. How long that takes
+    // depends on the machine's load (a busy 2-core machine ran it at 31 updates/s), so the test
+    // fails when the learner stops making progress, not at a fixed time.
+    let (mut last_updates, mut progressed) = (0u64, Instant::now());
+    loop {
+        seen.absorb(&inbox);
+        let updates = seen.updates.iter().copied().max().unwrap_or(0);
+        if updates > last_updates {
+            (last_updates, progressed) = (updates, Instant::now());
+        }
+        let (status, code) = state_of(&learner);
+        if status == "exited" {
+            assert_eq!(
+                code,
+                0,
+                "the learner failed:\n{}",
+                run(Command::new("docker").args(["logs", &learner]))
+            );
+            phase(&format!("the learner exited 0 after {last_updates} updates"));
+            break;
+        }
+        assert!(
+            progressed.elapsed() < Duration::from_secs(180),
+            "the run did not finish: no learner progress for 180 s (at {last_updates} updates); learner {status}"
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let restarts = run(Command::new("docker").args(["inspect", "-f", "{{.RestartCount}}", &actors[2]]));
+    assert!(restarts.trim().parse::<u32>().unwrap_or(0) >= 1, "the actor killed inside was not restarted");
+    let summary = run(Command::new("docker").args([
+        "cp",
+        &format!("{learner}:/runs/{}/summary.json", cluster.run),
+        "-",
+    ]));
+    assert!(summary.contains("env_steps"), "no summary.json in the run volume");
+
+    // No actor received the intruder's policy bytes (the router refused them, above).
+    assert_eq!(seen.policy_refused, 0, "an actor received (and refused) the intruder's policy bytes");
+    assert!(seen.updates.windows(2).any(|w| w[1] > w[0]), "the learner's updates never advanced");
+    phase("run finished");
+    cluster.down().unwrap();
+}

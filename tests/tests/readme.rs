@@ -1,0 +1,119 @@
+//! The README's commands are what the binaries accept: every `cemd`, `cemd-actor`, `cemd-learner`
+//! and `cemd-reward-server` line of its code blocks is parsed by the command line it names (the
+//! `cemd` launcher's own clap parser; the component binaries' `run` with `--print-config` appended,
+//! which resolves every flag and setting and starts nothing; their offline commands run, on the
+//! README's placeholder files, far enough to be past clap). What the long-running commands then
+//! do is the business of the tests of each (quickstart, end_to_end, router, sweep, security, ...).
+
+use std::path::Path;
+use std::process::Command;
+
+use clap::Parser;
+
+use cemd_tests::binary;
+
+const BINARIES: [&str; 4] = ["cemd", "cemd-actor", "cemd-learner", "cemd-reward-server"];
+
+/// The command lines of the README's fenced code blocks that start with one of [`BINARIES`]
+/// (`cargo run --release -p cemd --` counts as `cemd`), without comments, `&` or redirections.
+fn readme_commands() -> Vec<(usize, Vec<String>)> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut commands = Vec::new();
+    let mut in_block = false;
+    for (n, line) in text.lines().enumerate() {
+        if line.trim_start().starts_with("```") {
+            in_block = !in_block;
+            continue;
+        }
+        if !in_block {
+            continue;
+        }
+        let line = line.trim().replacen("cargo run --release -p cemd --", "cemd", 1);
+        // A comment starts at a `#` after whitespace; a redirection or `&` ends the command.
+        let line = line.split(" #").next().unwrap();
+        let line = line.split(" >").next().unwrap().trim().trim_end_matches('&').trim();
+        let words = shell_words(line);
+        if words.first().is_some_and(|w| BINARIES.contains(&w.as_str())) {
+            commands.push((n + 1, words));
+        }
+    }
+    commands
+}
+
+/// Whitespace-separated words, with '...' and "..." quoting.
+fn shell_words(line: &str) -> Vec<String> {
+    let (mut words, mut word, mut quote, mut any) = (Vec::new(), String::new(), None, false);
+    for c in line.chars() {
+        match (quote, c) {
+            (None, '\'' | '"') => (quote, any) = (Some(c), true),
+            (Some(q), c) if c == q => quote = None,
+            (None, c) if c.is_whitespace() => {
+                if any {
+                    words.push(std::mem::take(&mut word));
+                    any = false;
+                }
+            }
+            (_, c) => {
+                word.push(c);
+                any = true;
+            }
+        }
+    }
+    if any {
+        words.push(word);
+    }
+    words
+}
+
+#[test]
+fn shell_words_split_like_a_shell() {
+    assert_eq!(shell_words(r#"cemd up --set 'a=b c' --x "" y"#), ["cemd", "up", "--set", "a=b c", "--x", "", "y"]);
+}
+
+#[test]
+fn every_readme_command_is_accepted_by_the_binary_it_names() {
+    let commands = readme_commands();
+    // The README's own sections hold this many at least: a parser that found none would pass.
+    assert!(commands.len() >= 20, "only {} commands found in README.md", commands.len());
+    let mut checked = std::collections::BTreeMap::<&str, usize>::new();
+    for (line, words) in &commands {
+        let bin = BINARIES.iter().find(|b| **b == words[0]).unwrap();
+        *checked.entry(bin).or_default() += 1;
+        if *bin == "cemd" {
+            if let Err(e) = cemd::cli::Cli::try_parse_from(words) {
+                panic!("README.md line {line}: `{}` is refused:\n{e}", words.join(" "));
+            }
+            continue;
+        }
+        if words[1] != "run" {
+            // An offline command (`score`): clap refuses what it does not accept with status 2;
+            // anything else (here: the README's placeholder files are missing) is past parsing.
+            let out = Command::new(binary(bin)).args(&words[1..]).output().unwrap();
+            assert_ne!(
+                out.status.code(),
+                Some(2),
+                "README.md line {line}: `{}` is refused:\n{}",
+                words.join(" "),
+                String::from_utf8_lossy(&out.stderr)
+            );
+            continue;
+        }
+        // The component binaries: resolve the settings and stop.
+        let out = Command::new(binary(bin)).args(&words[1..]).arg("--print-config").output().unwrap();
+        assert!(
+            out.status.success(),
+            "README.md line {line}: `{}` fails:\n{}",
+            words.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let printed: toml::Table = toml::from_str(&String::from_utf8_lossy(&out.stdout)).unwrap();
+        // Each given `--env X` reached the config it prints.
+        if let Some(env) = words.iter().position(|w| w == "--env").map(|i| &words[i + 1]) {
+            assert!(printed.to_string().contains(&format!("\"{env}\"")), "line {line}: {printed}");
+        }
+    }
+    for bin in BINARIES {
+        assert!(checked.contains_key(bin), "the README shows no `{bin}` command: {checked:?}");
+    }
+}

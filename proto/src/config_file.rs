@@ -41,10 +41,11 @@ where
         let (last, sections) = path.split_last().expect("split yields at least one segment");
         let mut table = &mut root;
         for (depth, section) in sections.iter().enumerate() {
-            let entry = table.entry(section.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
-            table = entry.as_table_mut().ok_or_else(|| {
-                refuse(format!("`{}` is a value, not a section", path[..=depth].join(".")))
-            })?;
+            let entry =
+                table.entry(section.to_string()).or_insert_with(|| toml::Value::Table(Default::default()));
+            table = entry
+                .as_table_mut()
+                .ok_or_else(|| refuse(format!("`{}` is a value, not a section", path[..=depth].join("."))))?;
         }
         let value = typed_value(raw.trim(), table.get(*last));
         table.insert(last.to_string(), value);
@@ -53,7 +54,8 @@ where
     let assigned = || assignments.iter().map(|a| format!("`{a}`")).collect::<Vec<_>>().join(", ");
     let text = toml::to_string(&root)
         .map_err(|e| ConfigFileError::Assigned { assignments: assigned(), reason: e.to_string() })?;
-    toml::from_str(&text).map_err(|e| ConfigFileError::Assigned { assignments: assigned(), reason: e.to_string() })
+    toml::from_str(&text)
+        .map_err(|e| ConfigFileError::Assigned { assignments: assigned(), reason: e.to_string() })
 }
 
 /// `raw` as TOML, in the type of what the key holds now (see [`apply_assignments`]).

@@ -433,7 +433,7 @@ impl RunArgs {
             self.run.as_ref().map(|v| assign("run", v)),
             self.env.as_ref().map(|v| assign("env", v)),
             self.demos.as_ref().map(|v| assign("demos", v)),
-            self.shard.map(|v| assign("shard", &v)),
+            self.shard.map(|v| assign("shard", v)),
             self.horizon.map(|v| assign("reward.horizon", v)),
             self.subsample.map(|v| assign("expert.subsample", v)),
             self.seed.map(|v| assign("seed", v)),

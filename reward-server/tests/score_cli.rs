@@ -40,6 +40,87 @@ fn json_has_exactly_the_documented_keys() {
     assert_eq!(again.stdout, out.stdout);
 }
 
+/// The greedy coupling written out here from its definition (paper eq. 3): expert atoms are holes
+/// of capacity 1/N; each agent atom, in order, brings mass 1/T - epsilon and fills the open holes
+/// nearest first. Returns (greedy cost, lower-bound cost) per agent atom.
+fn independent_greedy(
+    expert: &[Vec<f64>],
+    agent: &[Vec<f64>],
+    horizon: usize,
+    epsilon: f64,
+) -> Vec<(f64, f64)> {
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    let mut capacity = vec![1.0 / expert.len() as f64; expert.len()];
+    let mass = 1.0 / horizon as f64 - epsilon;
+    agent
+        .iter()
+        .map(|x| {
+            let d: Vec<f64> = expert.iter().map(|y| dist(x, y)).collect();
+            let nearest = d.iter().copied().fold(f64::INFINITY, f64::min);
+            let mut order: Vec<usize> = (0..expert.len()).collect();
+            order.sort_by(|&i, &j| d[i].total_cmp(&d[j]).then(i.cmp(&j)));
+            let (mut left, mut cost) = (mass, 0.0);
+            for j in order {
+                if left <= 0.0 {
+                    break;
+                }
+                if capacity[j] <= 0.0 {
+                    continue;
+                }
+                let take = left.min(capacity[j]);
+                cost += take * d[j];
+                capacity[j] = if capacity[j] <= left { 0.0 } else { capacity[j] - take };
+                left -= take;
+            }
+            (cost, mass * nearest)
+        })
+        .collect()
+}
+
+#[test]
+fn costs_and_rewards_are_those_of_the_greedy_coupling_computed_independently() {
+    let dir = tempfile::tempdir().unwrap();
+    let (d, r) = write_files(dir.path());
+    let (ds, rs) = (d.to_str().unwrap(), r.to_str().unwrap());
+    // Every demonstration step, raw atoms: the expert set is all 40 [observation, action] rows.
+    let out = score(&[
+        "--demos",
+        ds,
+        "--rollout",
+        rs,
+        "--subsample",
+        "1",
+        "--horizon",
+        "12",
+        "--no-standardize",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let column = |key: &str| -> Vec<f64> {
+        json[key].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
+    };
+
+    let atoms = |path: &std::path::Path, steps: usize| -> Vec<Vec<f64>> {
+        let demos = Demonstrations::read_npz_f64(path).unwrap();
+        (0..steps).map(|t| demos.observation(t).iter().chain(demos.action(t)).copied().collect()).collect()
+    };
+    let expert = atoms(&d, 40);
+    let agent = atoms(&r, 12); // the rollout's first episode
+    let want = independent_greedy(&expert, &agent, 12, 1e-6);
+    let (alpha, sigma) = (5.0, 5.0 * 12.0 / 5f64.sqrt()); // PWIL's alpha, beta; D = 5
+    let (greedy, lb, r_g, r_ub) = (column("greedy_cost"), column("lb_cost"), column("r_g"), column("r_ub"));
+    assert_eq!(greedy.len(), 12);
+    for (t, &(g, l)) in want.iter().enumerate() {
+        assert!((greedy[t] - g).abs() < 1e-9, "step {t}: greedy cost {} vs {g}", greedy[t]);
+        assert!((lb[t] - l).abs() < 1e-9, "step {t}: lower bound {} vs {l}", lb[t]);
+        assert!((r_g[t] - alpha * (-sigma * g).exp()).abs() < 1e-9, "step {t}: r_g");
+        assert!((r_ub[t] - alpha * (-sigma * l).exp()).abs() < 1e-9, "step {t}: r_ub");
+    }
+    // The coupling moved mass past the nearest hole on some step, or the check above is weak.
+    assert!(want.iter().any(|(g, l)| g > &(l + 1e-6)), "{want:?}");
+}
+
 #[test]
 fn summary_and_refusals() {
     let dir = tempfile::tempdir().unwrap();

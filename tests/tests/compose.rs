@@ -111,7 +111,8 @@ impl Cluster {
 impl Cluster {
     /// Takes the project down (containers, network, volume); what went wrong if it could not.
     fn down(&self) -> Result<(), String> {
-        let out = self.compose().args(["down", "-v", "--timeout", "2"]).output().map_err(|e| e.to_string())?;
+        let out =
+            self.compose().args(["down", "-v", "--timeout", "2"]).output().map_err(|e| e.to_string())?;
         let left = Command::new("docker")
             .args(["ps", "-aq", "--filter", &format!("label=com.docker.compose.project={}", self.project)])
             .output()

@@ -21,6 +21,8 @@ fn readme_commands() -> Vec<(usize, Vec<String>)> {
     let text = std::fs::read_to_string(&path).unwrap();
     let mut commands = Vec::new();
     let mut in_block = false;
+    // A line ending in `\` continues on the next: (first line number, the text so far).
+    let mut pending: Option<(usize, String)> = None;
     for (n, line) in text.lines().enumerate() {
         if line.trim_start().starts_with("```") {
             in_block = !in_block;
@@ -29,7 +31,15 @@ fn readme_commands() -> Vec<(usize, Vec<String>)> {
         if !in_block {
             continue;
         }
-        let line = line.trim().replacen("cargo run --release -p cemd --", "cemd", 1);
+        let (n, joined) = match pending.take() {
+            Some((first, before)) => (first, format!("{before} {}", line.trim())),
+            None => (n, line.trim().to_string()),
+        };
+        if let Some(head) = joined.strip_suffix('\\') {
+            pending = Some((n, head.trim_end().to_string()));
+            continue;
+        }
+        let line = joined.replacen("cargo run --release -p cemd --", "cemd", 1);
         // A comment starts at a `#` after whitespace; a redirection or `&` ends the command.
         let line = line.split(" #").next().unwrap();
         let line = line.split(" >").next().unwrap().trim().trim_end_matches('&').trim();
@@ -68,7 +78,10 @@ fn shell_words(line: &str) -> Vec<String> {
 
 #[test]
 fn shell_words_split_like_a_shell() {
-    assert_eq!(shell_words(r#"cemd up --set 'a=b c' --x "" y"#), ["cemd", "up", "--set", "a=b c", "--x", "", "y"]);
+    assert_eq!(
+        shell_words(r#"cemd up --set 'a=b c' --x "" y"#),
+        ["cemd", "up", "--set", "a=b c", "--x", "", "y"]
+    );
 }
 
 #[test]
@@ -83,6 +96,23 @@ fn every_readme_command_is_accepted_by_the_binary_it_names() {
         if *bin == "cemd" {
             if let Err(e) = cemd::cli::Cli::try_parse_from(words) {
                 panic!("README.md line {line}: `{}` is refused:\n{e}", words.join(" "));
+            }
+            // A run's settings (`--set` keys included) resolve, unless they come from a file
+            // the README only names.
+            let runs = ["up", "expert", "node"].contains(&words[1].as_str());
+            if runs && !words.iter().any(|w| w == "--config") {
+                let mut resolve = Command::new(binary(bin));
+                resolve.args(&words[1..]);
+                if !words.iter().any(|w| w == "--print-config") {
+                    resolve.arg("--print-config");
+                }
+                let out = resolve.output().unwrap();
+                assert!(
+                    out.status.success(),
+                    "README.md line {line}: `{}` does not resolve:\n{}",
+                    words.join(" "),
+                    String::from_utf8_lossy(&out.stderr)
+                );
             }
             continue;
         }

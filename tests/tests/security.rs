@@ -101,6 +101,53 @@ fn each_role_may_do_only_what_its_part_of_the_wire_contract_needs() {
     );
 }
 
+/// Serves `key` from `session` with `answer` on a thread until the session closes.
+fn answer_queries(session: &Session, key: &str, answer: &'static str) -> std::thread::JoinHandle<()> {
+    let queryable = session.declare_queryable(key).wait().unwrap();
+    std::thread::spawn(move || {
+        while let Ok(query) = queryable.recv() {
+            let _ = query.reply(query.key_expr().clone(), answer).wait();
+        }
+    })
+}
+
+/// The replies a monitor's `get` on `key` receives within `within`.
+fn ask(monitor: &Session, key: &str, within: Duration) -> Vec<String> {
+    let replies = monitor.get(key).payload("{}").timeout(within).wait().unwrap();
+    let mut got = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            got.push(String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned());
+        }
+    }
+    got
+}
+
+#[test]
+fn a_monitor_may_ask_the_reward_servers_score_queryable_and_no_other_role_may_answer_it() {
+    use cemd::security::Role;
+    let fabric = secured_router();
+    let monitor = role(&fabric, Role::Monitor);
+    // An actor's identity posing as the scorer of one run: its declaration is refused.
+    let actor = role(&fabric, Role::Actor);
+    let _forger = answer_queries(&actor, "cemd/forged/score", "forged");
+    // The reward server's identity serves another run's score.
+    let server = role(&fabric, Role::RewardServer);
+    let _scorer = answer_queries(&server, "cemd/sec/score", "scored");
+    std::thread::sleep(Duration::from_millis(500));
+
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let mut got = Vec::new();
+    while got.is_empty() && Instant::now() < deadline {
+        got = ask(&monitor, "cemd/sec/score", Duration::from_secs(3));
+    }
+    assert_eq!(got, ["scored"], "the monitor got no score from the reward server's identity");
+    assert!(
+        ask(&monitor, "cemd/forged/score", Duration::from_secs(3)).is_empty(),
+        "an actor answered a score query"
+    );
+}
+
 #[test]
 fn a_client_without_a_certificate_or_with_a_wrong_password_cannot_connect() {
     use cemd::security::Role;

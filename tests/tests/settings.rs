@@ -31,39 +31,44 @@ fn at<'a>(table: &'a toml::Table, path: &str) -> &'a toml::Value {
     value
 }
 
-/// (binary, its run command, a string key, a float key, a boolean key, a nested integer key).
-const COMMANDS: [(&str, &[&str], &str, &str, &str, &str); 5] = [
-    ("cemd", &["up"], "env", "reward.alpha", "expert.state_only", "learner.batch_size"),
-    ("cemd", &["node", "learner"], "env", "reward.beta", "expert.standardize", "rate.slack_inserts"),
-    (
-        "cemd-learner",
-        &["run"],
-        "service.env",
-        "learner.gamma",
-        "service.resume",
-        "learner.batch_size",
-    ),
-    (
+/// A component command and one key of each kind its config has.
+struct Case {
+    bin: &'static str,
+    command: &'static [&'static str],
+    text: &'static str,
+    float: &'static str,
+    flag: &'static str,
+    /// An integer in a section.
+    nested: &'static str,
+}
+
+const fn case(
+    bin: &'static str,
+    command: &'static [&'static str],
+    [text, float, flag, nested]: [&'static str; 4],
+) -> Case {
+    Case { bin, command, text, float, flag, nested }
+}
+
+const COMMANDS: [Case; 5] = [
+    case("cemd", &["up"], ["env", "reward.alpha", "expert.state_only", "learner.batch_size"]),
+    case("cemd", &["node", "learner"], ["env", "reward.beta", "expert.standardize", "rate.slack_inserts"]),
+    case("cemd-learner", &["run"], ["service.env", "learner.gamma", "service.resume", "learner.batch_size"]),
+    case(
         "cemd-reward-server",
         &["run"],
-        "env",
-        "reward.mass_epsilon",
-        "expert.state_only",
-        "expert.subsample",
+        ["env", "reward.mass_epsilon", "expert.state_only", "expert.subsample"],
     ),
-    (
+    case(
         "cemd-actor",
         &["run"],
-        "rollout.env",
-        "rollout.exploration_noise",
-        "wait_for_learner",
-        "rollout.num_envs",
+        ["rollout.env", "rollout.exploration_noise", "wait_for_learner", "rollout.num_envs"],
     ),
 ];
 
 #[test]
 fn every_component_command_sets_any_key_and_prints_what_resolved() {
-    for (bin, command, text, float, flag, nested) in COMMANDS {
+    for Case { bin, command, text, float, flag, nested } in COMMANDS {
         let sets = [
             format!("{text}=hopper"),
             format!("{float}=3"),
@@ -144,7 +149,8 @@ fn the_file_then_the_shorthands_then_set_later_wins() {
 
     // A shorthand is the same assignment: `--shard 1/3` and `--set shard={...}` agree.
     let a = printed("cemd-reward-server", &["run", "--shard", "1/3", "--print-config"]);
-    let b = printed("cemd-reward-server", &["run", "--set", "shard={ index = 1, count = 3 }", "--print-config"]);
+    let b =
+        printed("cemd-reward-server", &["run", "--set", "shard={ index = 1, count = 3 }", "--print-config"]);
     assert_eq!(at(&a, "shard"), at(&b, "shard"));
     assert_eq!(at(&a, "shard.count").as_integer(), Some(3));
 }

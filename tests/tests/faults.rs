@@ -122,7 +122,6 @@ fn drain(inbox: &Inbox) -> Vec<Vec<u8>> {
 }
 
 #[test]
-#[ignore = "written, not yet run (no quiet machine time in the session that built it): run by hand with -- --ignored"]
 fn a_killed_reward_server_is_restarted_and_every_reward_that_reaches_replay_is_right() {
     let run_name = "faults-reward-server";
     let router = RouterProcess::start();
@@ -210,7 +209,6 @@ fn a_killed_reward_server_is_restarted_and_every_reward_that_reaches_replay_is_r
 }
 
 #[test]
-#[ignore = "written, not yet run (no quiet machine time in the session that built it): run by hand with -- --ignored"]
 fn after_the_router_restarts_every_component_reconnects_and_the_run_completes() {
     let mut router = RouterProcess::start();
     let run = run_config("faults-router", &router.endpoint);

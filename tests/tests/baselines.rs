@@ -115,7 +115,7 @@ fn bc_imitates_the_expert_far_beyond_random_without_an_env_step() {
 }
 
 #[test]
-#[ignore = "not yet seen to pass: over 600 s beside two training runs on 2 cores (run by hand: cargo test --release -p cemd-tests --test baselines -- --ignored)"]
+#[ignore = "learns too slowly for an 8k-step test: 94 late at 8k (3x random 31.5, below the 3.5x bar; 151 s here), 152 at 18k and 594 at 24k (by hand, BENCHMARKS.md); run with -- --ignored"]
 fn dac_imitates_the_expert_far_beyond_random() {
     let (returns, summary) = run("dac", 8000, 2000, "");
     assert_learned("dac", &returns, &summary);

@@ -114,9 +114,12 @@ standardize = false
         (Some(0), Some(0)),
         "{summary}"
     );
+    // What the method reaches here: late means 144, 152, 138 and 124 for seeds 1-4 (random 25.1;
+    // 2026-12-16, `CEMD_E2E_SEED`, two training runs beside it), so 100 (4x random) leaves a
+    // margin of a fifth below the worst seed.
     assert!(
-        late >= (3.5 * random).max(80.0),
-        "CEMD-4 late return {late} is not far beyond random ({random}):\n{csv}"
+        late >= (4.0 * random).max(100.0),
+        "CEMD-4 late return {late} is below what it reaches (124-152 over 4 seeds; random {random}):\n{csv}"
     );
     for file in ["metrics.csv", "learning_curves.png", "policy.safetensors", "config.toml", "checkpoint"] {
         assert!(run_dir.join(file).exists(), "{file} missing from the run directory");

@@ -37,6 +37,14 @@ impl Default for Shard {
 }
 
 impl Shard {
+    /// `0 <= index < count`, as `--shard i/k` requires (a config file's shard is checked here).
+    pub fn validate(&self) -> Result<(), String> {
+        if self.count == 0 || self.index >= self.count {
+            return Err(format!("shard {}/{}: need 0 <= index < count", self.index, self.count));
+        }
+        Ok(())
+    }
+
     pub fn owns(&self, actor: u32) -> bool {
         actor % self.count == self.index
     }
@@ -49,10 +57,9 @@ impl FromStr for Shard {
         let (i, k) = s.split_once('/').ok_or_else(|| format!("shard `{s}` is not of the form i/k"))?;
         let index: u32 = i.trim().parse().map_err(|_| format!("shard index `{i}` is not a number"))?;
         let count: u32 = k.trim().parse().map_err(|_| format!("shard count `{k}` is not a number"))?;
-        if count == 0 || index >= count {
-            return Err(format!("shard {index}/{count}: need 0 <= i < k"));
-        }
-        Ok(Shard { index, count })
+        let shard = Shard { index, count };
+        shard.validate()?;
+        Ok(shard)
     }
 }
 
@@ -146,6 +153,7 @@ pub const VANISHED_FRACTION: f64 = 1e-3;
 /// Serves until `stop` is set.
 pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let keys = Keys::new(&config.run)?;
+    config.shard.validate().map_err(anyhow::Error::msg)?;
     // Refuse bad files and constants before joining the network.
     let demos = Demonstrations::read_npz(&config.demos)?;
     let expert = Arc::new(ExpertSet::build(&demos, &config.expert, config.seed)?);
@@ -326,6 +334,26 @@ mod tests {
             truncated: false,
         };
         Delivery { key: "cemd/r/transitions/0".into(), payload: encode(&batch) }
+    }
+
+    #[test]
+    fn a_shard_from_a_file_is_checked_as_the_flag_is() {
+        for (index, count) in [(0, 0), (3, 2), (2, 2)] {
+            let err = Shard { index, count }.validate().unwrap_err();
+            assert!(err.contains(&format!("{index}/{count}")), "{err}");
+            assert!(format!("{index}/{count}").parse::<Shard>().is_err());
+        }
+        assert!(Shard { index: 1, count: 2 }.validate().is_ok());
+    }
+
+    #[test]
+    fn the_abandoned_episode_limit_must_be_a_positive_finite_time() {
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let config = ServerConfig { abandoned_after_s: bad, ..Default::default() };
+            assert!(config.abandoned_after().unwrap_err().to_string().contains("abandoned_after_s"), "{bad}");
+        }
+        let config = ServerConfig { abandoned_after_s: 20.0, ..Default::default() };
+        assert_eq!(config.abandoned_after().unwrap(), Duration::from_secs(20));
     }
 
     #[test]

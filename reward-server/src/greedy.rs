@@ -829,6 +829,29 @@ mod tests {
         }
     }
 
+    /// The whole coupling on the portable scan, forced on every machine, gives what the AVX2 one
+    /// gives (where the CPU has it; elsewhere both run the portable path).
+    #[test]
+    fn an_episode_on_the_forced_portable_path_is_rewarded_as_on_the_fast_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (steps, dim) = (120, 11);
+        let obs: Vec<f32> = (0..steps * dim).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let d = Demonstrations::new(dim, 0, obs, vec![], vec![steps], None).unwrap();
+        let experts =
+            Arc::new(ExpertSet::build(&d, &ExpertConfig { subsample: 3, ..Default::default() }, 4).unwrap());
+        let config = RewardConfig::default().with_task_horizon(60);
+        let mut fast = StreamRewarder::new(experts.clone(), &config).unwrap();
+        let mut portable = StreamRewarder::new(experts, &config).unwrap();
+        portable.use_avx2 = false;
+        // More steps than the horizon, so capacity runs out and the overflow path is taken too.
+        for t in 0..80 {
+            let x: Vec<f64> = (0..dim).map(|_| rng.random_range(-2.5..2.5)).collect();
+            assert_eq!(portable.step_atom(&x).unwrap(), fast.step_atom(&x).unwrap(), "step {t}");
+        }
+        assert!(portable.overflow_steps() > 0);
+        assert_eq!(portable.overflow_steps(), fast.overflow_steps());
+    }
+
     #[test]
     fn unrolled_and_general_pairwise_sums_agree_bitwise() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);

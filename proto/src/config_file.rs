@@ -26,8 +26,9 @@ pub fn apply_assignments<T>(base: &T, assignments: &[String]) -> Result<T, Confi
 where
     T: serde::Serialize + serde::de::DeserializeOwned,
 {
+    let assigned = || assignments.iter().map(|a| format!("`{a}`")).collect::<Vec<_>>().join(", ");
     let mut root = toml::Table::try_from(base).map_err(|e| ConfigFileError::Assigned {
-        assignments: String::new(),
+        assignments: assigned(),
         reason: format!("the base config does not serialize to TOML: {e}"),
     })?;
     for assignment in assignments {
@@ -51,7 +52,6 @@ where
         table.insert(last.to_string(), value);
     }
     // Through text, so that a refusal quotes the offending line (the key and its value).
-    let assigned = || assignments.iter().map(|a| format!("`{a}`")).collect::<Vec<_>>().join(", ");
     let text = toml::to_string(&root)
         .map_err(|e| ConfigFileError::Assigned { assignments: assigned(), reason: e.to_string() })?;
     toml::from_str(&text)

@@ -154,6 +154,7 @@ pub const VANISHED_FRACTION: f64 = 1e-3;
 pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> anyhow::Result<()> {
     let keys = Keys::new(&config.run)?;
     config.shard.validate().map_err(anyhow::Error::msg)?;
+    let abandoned_after = config.abandoned_after()?;
     // Refuse bad files and constants before joining the network.
     let demos = Demonstrations::read_npz(&config.demos)?;
     let expert = Arc::new(ExpertSet::build(&demos, &config.expert, config.seed)?);
@@ -161,7 +162,6 @@ pub fn run(config: &ServerConfig, zenoh: &ZenohArgs, stop: Arc<AtomicBool>) -> a
     let fingerprint = fingerprint_file(&config.demos, &config.expert, &reward, config.seed)?;
     let mut table = StreamTable::new(expert.clone(), reward.clone(), fingerprint.clone())?;
     let rules = config.plausibility_rules()?;
-    let abandoned_after = config.abandoned_after()?;
     tracing::info!(atoms = expert.len(), dim = expert.dim(), shard = %config.shard, %fingerprint, "expert set ready");
 
     let session = open_session(zenoh)?;

@@ -1,6 +1,6 @@
 //! The docker-compose cluster, secured, from outside: `deploy/compose/build.sh` builds the image
 //! from the release binaries this test run built, `certs.sh` makes the certificates, and a short
-//! run with 3 actors (30000 env steps, 15000 updates) must survive a killed actor container, an
+//! run with 3 actors (30000 env steps, 29000 updates) must survive a killed actor container, an
 //! actor killed inside its container and one cut off the network for 10 s, while the router refuses
 //! what the access-control policy forbids. The run is long enough that the learner is still
 //! training when the cut-off actor rejoins (about 40 s after its first update): an actor that
@@ -50,6 +50,8 @@ struct Cluster {
     run: String,
     port: u16,
     certs: tempfile::TempDir,
+    /// Set once `down` succeeded, so that `Drop` does not take it down again.
+    taken_down: std::cell::Cell<bool>,
 }
 
 impl Cluster {
@@ -64,9 +66,9 @@ impl Cluster {
             .env("CEMD_RUN", &self.run)
             .env("CEMD_ENV", "inverted-pendulum")
             .env("CEMD_STEPS", "30000")
-            // Half an update per env step (15k updates, not 30k: the run is the test's longest
-            // part), and killed actors' open episodes dropped after 20 s, not 120.
-            .env("CEMD_SET", "rate.updates_per_insert=0.5 abandoned_after_s=20")
+            // Killed actors' open episodes dropped after 20 s, not 120. One update per env step:
+            // at half that, a quiet machine finished the run before the cut-off actor was heard.
+            .env("CEMD_SET", "rate.updates_per_insert=1.0 abandoned_after_s=20")
             .env("CEMD_PORT", self.port.to_string())
             .env("CEMD_CERTS", self.certs.path());
         c
@@ -119,6 +121,7 @@ impl Cluster {
             .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
             .unwrap_or_default();
         if out.status.success() && left.is_empty() {
+            self.taken_down.set(true);
             Ok(())
         } else {
             Err(format!(
@@ -130,7 +133,7 @@ impl Cluster {
         }
     }
 
-    /// The router's log since `since` (Docker's own timestamp syntax, RFC 3339).
+    /// The router's log since `since` (a timestamp `docker logs --since` takes).
     fn router_log_since(&self, since: &str) -> String {
         let router = self.containers("router").remove(0);
         let out = Command::new("docker").args(["logs", "--since", since, &router]).output().unwrap();
@@ -142,15 +145,19 @@ impl Cluster {
 /// calls `down` itself and fails on what is left.
 impl Drop for Cluster {
     fn drop(&mut self) {
+        if self.taken_down.get() {
+            return;
+        }
         if let Err(e) = self.down() {
             eprintln!("{e}");
         }
     }
 }
 
-/// Now, as `docker logs --since` reads it.
+/// Now, as `docker logs --since` reads it (Unix seconds with a fraction).
 fn docker_now() -> String {
-    run(Command::new("date").args(["-u", "+%Y-%m-%dT%H:%M:%S.%NZ"])).trim().to_string()
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap();
+    format!("{}.{:09}", now.as_secs(), now.subsec_nanos())
 }
 
 fn state_of(container: &str) -> (String, i64) {
@@ -237,6 +244,7 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
         run: "ct".into(),
         port: free_port(),
         certs: tempfile::tempdir().unwrap(),
+        taken_down: Default::default(),
     };
     run(Command::new(root.join("deploy/compose/certs.sh")).arg(cluster.certs.path()));
     // Nothing of an earlier project of that name (its volume would hold a finished run).
@@ -278,6 +286,29 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
     });
     phase("3 actors stepping, the learner updating");
 
+    // Kill one actor container (it stays down: Docker restarts no container it stopped itself);
+    // kill -9 another's process inside (restart: on-failure brings it back); cut a third off the
+    // network for 10 s, reconnected by a thread while the intruders try their luck, so that the
+    // faults land early in the run however fast the machine trains.
+    let actors = cluster.containers("actor");
+    assert_eq!(actors.len(), 3, "{actors:?}");
+    run(Command::new("docker").args(["kill", &actors[0]]));
+    let kill_inside =
+        r#"for p in /proc/[0-9]*; do grep -q '^cemd' $p/comm 2>/dev/null && kill -9 ${p#/proc/}; done; true"#;
+    run(Command::new("docker").args(["exec", &actors[2], "bash", "-c", kill_inside]));
+    let cut = &actors[1];
+    let cut_id = cemd::node::actor_id_of_host(&cut[..12]);
+    run(Command::new("docker").args(["network", "disconnect", &cluster.network(), cut]));
+    let reconnect = {
+        let (network, cut) = (cluster.network(), cut.clone());
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(10));
+            run(Command::new("docker").args(["network", "connect", &network, &cut]));
+            Instant::now()
+        })
+    };
+    phase("actors killed, one cut off");
+
     // Intruders, from outside: no certificate, a wrong password, the actor identity on the policy.
     let mut wrong = cluster.client_config("local/actor.json5");
     wrong.insert_json5("transport/auth/usrpwd/password", "\"wrong\"").unwrap();
@@ -308,25 +339,7 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
     }
     phase("the router denied the intruder's policy puts");
 
-    // Kill one actor container (it stays down: Docker restarts no container it stopped itself);
-    // kill -9 another's process inside (restart: on-failure brings it back); cut a third off the
-    // network for 10 s.
-    let actors = cluster.containers("actor");
-    assert_eq!(actors.len(), 3, "{actors:?}");
-    run(Command::new("docker").args(["kill", &actors[0]]));
-    let kill_inside =
-        r#"for p in /proc/[0-9]*; do grep -q '^cemd' $p/comm 2>/dev/null && kill -9 ${p#/proc/}; done; true"#;
-    run(Command::new("docker").args(["exec", &actors[2], "bash", "-c", kill_inside]));
-    let cut = &actors[1];
-    let cut_id = cemd::node::actor_id_of_host(&cut[..12]);
-    run(Command::new("docker").args(["network", "disconnect", &cluster.network(), cut]));
-    let cut_at = Instant::now();
-    while cut_at.elapsed() < Duration::from_secs(10) {
-        std::thread::sleep(Duration::from_millis(100));
-        seen.absorb(&inbox);
-    }
-    run(Command::new("docker").args(["network", "connect", &cluster.network(), cut]));
-    let back = Instant::now();
+    let back = reconnect.join().expect("the reconnecting thread");
     let learner = cluster.containers("learner").remove(0);
     let deadline = back + Duration::from_secs(120);
     while seen.heard.get(&cut_id).is_none_or(|&t| t <= back) {

@@ -3,7 +3,7 @@
 //! step 0. A stream that skips, repeats or restarts a step is never mis-rewarded: the whole episode is
 //! dropped (its earlier batches were correct and stay), and counted by reason.
 
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -39,7 +39,13 @@ pub struct StreamStats {
     /// Open episodes no batch continued for the idle limit (their actor died): dropped too.
     pub episodes_abandoned: u64,
     pub dropped_batches: HashMap<String, u64>,
+    /// Dropped episodes (abandoned included) by actor id, so an operator (or the cluster test) can
+    /// tell whose episodes broke; at most [`MAX_ACTORS_COUNTED`] actors, the rest in the total only.
+    pub episodes_dropped_by_actor: BTreeMap<u32, u64>,
 }
+
+/// Actors whose dropped episodes are counted one by one: hostile ids cannot grow the map further.
+pub const MAX_ACTORS_COUNTED: usize = 4096;
 
 /// Closed streams remembered (to refuse their late batches by name); the oldest are forgotten
 /// beyond this, so the table's memory stays bounded however long a run goes. A forgotten stream's
@@ -119,6 +125,15 @@ impl StreamTable {
         true
     }
 
+    /// Counts one dropped episode of `stream`'s actor.
+    fn count_dropped(&mut self, stream: StreamId) {
+        self.stats.episodes_dropped += 1;
+        let by_actor = &mut self.stats.episodes_dropped_by_actor;
+        if by_actor.len() < MAX_ACTORS_COUNTED || by_actor.contains_key(&stream.actor) {
+            *by_actor.entry(stream.actor).or_default() += 1;
+        }
+    }
+
     /// Drops the open episodes no batch continued for `idle` (a dead or restarted actor's), so
     /// they do not hold memory for ever; their late batches are refused as `ClosedStream`.
     pub fn expire_idle(&mut self, idle: Duration) -> usize {
@@ -127,7 +142,7 @@ impl StreamTable {
         for id in &stale {
             self.active.remove(id);
             if self.close(*id) {
-                self.stats.episodes_dropped += 1;
+                self.count_dropped(*id);
                 self.stats.episodes_abandoned += 1;
             }
         }
@@ -138,7 +153,7 @@ impl StreamTable {
     pub fn drop_failed(&mut self, stream: StreamId) {
         self.active.remove(&stream);
         if self.close(stream) {
-            self.stats.episodes_dropped += 1;
+            self.count_dropped(stream);
         }
         *self.stats.dropped_batches.entry("reward_error".into()).or_default() += 1;
     }
@@ -147,7 +162,7 @@ impl StreamTable {
         self.active.remove(&stream);
         // Counted once per episode: the first refusal closes it, later batches are `ClosedStream`.
         if self.close(stream) {
-            self.stats.episodes_dropped += 1;
+            self.count_dropped(stream);
         }
         let name =
             serde_json::to_value(reason).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
@@ -284,5 +299,33 @@ mod tests {
             t.offer(batch(3, 1, 2, 2, false)).unwrap(),
             Outcome::Dropped(DropReason::ClosedStream)
         ));
+    }
+
+    #[test]
+    fn dropped_episodes_are_counted_by_actor_and_hostile_ids_cannot_grow_the_map() {
+        let mut t = table();
+        // Actor 7: one gap and one abandoned episode; actor 9: a missed start; actor 2 completes.
+        assert!(matches!(t.offer(batch(7, 1, 0, 2, false)).unwrap(), Outcome::Rewarded(..)));
+        assert!(matches!(t.offer(batch(7, 1, 5, 2, false)).unwrap(), Outcome::Dropped(DropReason::Gap)));
+        assert!(matches!(
+            t.offer(batch(9, 1, 3, 2, false)).unwrap(),
+            Outcome::Dropped(DropReason::MissedStart)
+        ));
+        assert!(matches!(t.offer(batch(7, 2, 0, 2, false)).unwrap(), Outcome::Rewarded(..)));
+        assert!(matches!(t.offer(batch(2, 1, 0, 20, true)).unwrap(), Outcome::Rewarded(..)));
+        std::thread::sleep(Duration::from_millis(5));
+        assert_eq!(t.expire_idle(Duration::from_millis(1)), 1);
+        let expected: BTreeMap<u32, u64> = [(7, 2), (9, 1)].into_iter().collect();
+        assert_eq!(t.stats().episodes_dropped_by_actor, expected);
+        assert_eq!(t.stats().episodes_dropped, 3);
+        // Many distinct actor ids: the map stops at its cap, the total goes on counting.
+        for actor in 100..100 + MAX_ACTORS_COUNTED as u32 + 50 {
+            t.offer(batch(actor, 1, 1, 1, false)).unwrap();
+        }
+        assert_eq!(t.stats().episodes_dropped_by_actor.len(), MAX_ACTORS_COUNTED);
+        assert_eq!(t.stats().episodes_dropped, 3 + MAX_ACTORS_COUNTED as u64 + 50);
+        // Actors already counted still are.
+        t.offer(batch(9, 2, 4, 1, false)).unwrap();
+        assert_eq!(t.stats().episodes_dropped_by_actor[&9], 2);
     }
 }

@@ -3,6 +3,8 @@
 //!
 //! The binaries are the ones `cargo test --workspace --release` builds beside the test executable.
 
+pub mod readme;
+
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

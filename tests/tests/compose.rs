@@ -178,6 +178,8 @@ struct Seen {
     heard: std::collections::BTreeMap<u32, Instant>,
     updates: Vec<u64>,
     episodes_dropped: u64,
+    /// The reward server's dropped episodes by actor id.
+    dropped_by_actor: std::collections::BTreeMap<u32, u64>,
     policy_refused: u64,
 }
 
@@ -200,6 +202,15 @@ impl Seen {
             } else if d.key.contains("/metrics/reward-server/") {
                 if let Some(n) = m.pointer("/streams/episodes_dropped").and_then(|v| v.as_u64()) {
                     self.episodes_dropped = self.episodes_dropped.max(n);
+                }
+                if let Some(by) = m.pointer("/streams/episodes_dropped_by_actor").and_then(|v| v.as_object())
+                {
+                    for (actor, n) in by {
+                        if let (Ok(actor), Some(n)) = (actor.parse(), n.as_u64()) {
+                            let seen = self.dropped_by_actor.entry(actor).or_default();
+                            *seen = (*seen).max(n);
+                        }
+                    }
                 }
             } else if d.key.contains("/metrics/actor/") {
                 let count = |k: &str| m.pointer(&format!("/policy_messages/{k}")).and_then(|v| v.as_u64());
@@ -270,10 +281,11 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
             if Instant::now() > deadline {
                 panic!(
                     "timed out waiting for {what}: transitions seen from actors {:?}, metrics from {:?}, \
-                     learner updates up to {:?}\n{}",
+                     learner updates up to {:?}, episodes dropped by actor {:?}\n{}",
                     seen.actors.keys().collect::<Vec<_>>(),
                     seen.heard.keys().collect::<Vec<_>>(),
                     seen.updates.iter().max(),
+                    seen.dropped_by_actor,
                     cluster.diagnosis()
                 );
             }
@@ -359,10 +371,13 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
         seen.absorb(&inbox);
     }
     phase("the cut-off actor heard again");
-    // Broken episodes are dropped: the killed actors' open ones once idle for 20 s (CEMD_SET's
-    // `abandoned_after_s`), the cut-off actor's at its gap.
-    wait_for(&mut seen, "the reward server to drop the broken episodes", 120, &|s| s.episodes_dropped >= 1);
-    phase("broken episodes dropped");
+    // The cut-off actor's broken episode is dropped and counted under its id: at its gap, or once
+    // idle for 20 s (CEMD_SET's `abandoned_after_s`) if it began a new one; so are the killed
+    // actors' open episodes.
+    wait_for(&mut seen, "the reward server to drop the cut-off actor's broken episode", 120, &|s| {
+        s.dropped_by_actor.get(&cut_id).is_some_and(|&n| n >= 1)
+    });
+    phase("the cut-off actor's broken episode dropped");
 
     // The run completes: the learner exits 0 and its summary is in the volume. How long that takes
     // depends on the machine's load (a busy 2-core machine ran it at 31 updates/s), so the test

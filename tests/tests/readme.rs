@@ -2,79 +2,17 @@
 //! and `cemd-reward-server` line of its code blocks is parsed by the command line it names (the
 //! `cemd` launcher's own clap parser; the component binaries' `run` with `--print-config` appended,
 //! which resolves every flag and setting and starts nothing; their offline commands run, on the
-//! README's placeholder files, far enough to be past clap). What the long-running commands then
-//! do is the business of the tests of each (quickstart, end_to_end, router, sweep, security, ...).
+//! README's placeholder files, far enough to be past clap). `readme_walkthrough.rs` then runs them
+//! and checks what they make.
 
-use std::path::Path;
 use std::process::Command;
 
 use clap::Parser;
 
 use cemd_tests::binary;
+use cemd_tests::readme::{readme_commands, shell_words};
 
-const BINARIES: [&str; 4] = ["cemd", "cemd-actor", "cemd-learner", "cemd-reward-server"];
-
-/// The command lines of the README's fenced code blocks that start with one of [`BINARIES`]
-/// (`cargo run --release -p cemd --` counts as `cemd`), without comments, `&` or redirections.
-fn readme_commands() -> Vec<(usize, Vec<String>)> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let mut commands = Vec::new();
-    let mut in_block = false;
-    // A line ending in `\` continues on the next: (first line number, the text so far).
-    let mut pending: Option<(usize, String)> = None;
-    for (n, line) in text.lines().enumerate() {
-        if line.trim_start().starts_with("```") {
-            in_block = !in_block;
-            continue;
-        }
-        if !in_block {
-            continue;
-        }
-        let (n, joined) = match pending.take() {
-            Some((first, before)) => (first, format!("{before} {}", line.trim())),
-            None => (n, line.trim().to_string()),
-        };
-        if let Some(head) = joined.strip_suffix('\\') {
-            pending = Some((n, head.trim_end().to_string()));
-            continue;
-        }
-        let line = joined.replacen("cargo run --release -p cemd --", "cemd", 1);
-        // A comment starts at a `#` after whitespace; a redirection or `&` ends the command.
-        let line = line.split(" #").next().unwrap();
-        let line = line.split(" >").next().unwrap().trim().trim_end_matches('&').trim();
-        let words = shell_words(line);
-        if words.first().is_some_and(|w| BINARIES.contains(&w.as_str())) {
-            commands.push((n + 1, words));
-        }
-    }
-    commands
-}
-
-/// Whitespace-separated words, with '...' and "..." quoting.
-fn shell_words(line: &str) -> Vec<String> {
-    let (mut words, mut word, mut quote, mut any) = (Vec::new(), String::new(), None, false);
-    for c in line.chars() {
-        match (quote, c) {
-            (None, '\'' | '"') => (quote, any) = (Some(c), true),
-            (Some(q), c) if c == q => quote = None,
-            (None, c) if c.is_whitespace() => {
-                if any {
-                    words.push(std::mem::take(&mut word));
-                    any = false;
-                }
-            }
-            (_, c) => {
-                word.push(c);
-                any = true;
-            }
-        }
-    }
-    if any {
-        words.push(word);
-    }
-    words
-}
+use cemd_tests::readme::BINARIES;
 
 #[test]
 fn shell_words_split_like_a_shell() {

@@ -267,8 +267,10 @@ fn cell_curve(results: &Results, task: &str, method: &str, column: &str) -> Opti
     aggregate(&series)
 }
 
+/// A method's line against env steps; `None` where its runs log every row at one env-steps value
+/// (BC: it trains on the demonstrations alone, so it has no curve against env steps).
 fn line(results: &Results, methods: &[String], task: &str, method: &str, column: &str) -> Option<Line> {
-    let agg = cell_curve(results, task, method, column)?;
+    let agg = cell_curve(results, task, method, column).filter(|a| a.xs.len() >= 2)?;
     let seeds = if agg.seeds == 1 { "1 seed".to_string() } else { format!("{} seeds", agg.seeds) };
     Some(Line { label: format!("{method} ({seeds})"), color: method_color(method, methods), agg })
 }
@@ -309,7 +311,8 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
             title: format!("Learning curves: {task}"),
             caption: format!(
                 "Evaluation return (`eval_return`) of every method against env steps on {task}; {BAND}. \
-                 Dashed: the demonstrations' mean return."
+                 Dashed: the demonstrations' mean return. Methods that take no env step (BC) have no \
+                 curve here: their final return is in Table 1."
             ),
         });
     }
@@ -398,6 +401,9 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
 
 #[cfg(test)]
 mod tests {
+    use std::path::PathBuf;
+
+    use super::super::{Run, Summary};
     use super::*;
 
     #[test]
@@ -418,5 +424,40 @@ mod tests {
     #[test]
     fn slugs_are_file_names() {
         assert_eq!(slug("mjcf:robots/arm.xml"), "mjcf_robots_arm.xml");
+    }
+
+    #[test]
+    fn a_method_without_env_steps_has_no_curve_against_them() {
+        let run = |method: &str, xs: &[f64]| {
+            let summary = Summary {
+                task: "hopper".into(),
+                method: method.into(),
+                seed: 0,
+                env_steps: Some(xs[xs.len() - 1] as u64),
+                final_return: Some(1.0),
+                final_return_std: Some(0.0),
+                final_episodes: Some(40),
+                final_emd: Some(1.0),
+                expert_return: Some(2.0),
+            };
+            let series: Vec<(f64, f64)> = xs.iter().enumerate().map(|(i, &x)| (x, i as f64)).collect();
+            Run {
+                task: "hopper".into(),
+                method: method.into(),
+                seed: Some(0),
+                dir: PathBuf::from("r"),
+                summary: Some(summary),
+                metrics: [("eval_return".to_string(), series)].into_iter().collect(),
+            }
+        };
+        // BC logs its evaluations every 5000 updates, all at env step 0.
+        let results = Results {
+            dir: PathBuf::from("r"),
+            runs: vec![run("bc", &[0.0, 0.0, 0.0]), run("cemd4", &[5000.0, 10000.0, 15000.0])],
+        };
+        let methods = results.methods();
+        assert!(line(&results, &methods, "hopper", "bc", "eval_return").is_none());
+        let cemd4 = line(&results, &methods, "hopper", "cemd4", "eval_return").unwrap();
+        assert_eq!(cemd4.agg.xs, [5000.0, 10000.0, 15000.0]);
     }
 }

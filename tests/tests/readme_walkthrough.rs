@@ -1,7 +1,7 @@
 //! The README's commands run as written, one after another, the way a new user would: in a scratch
 //! directory holding a copy of the shipped experts (`cemd expert` and the sweep write there), each
 //! checked for what the README says it makes. Runs are shortened (`--steps`, see [`handle`]), every
-//! router gets a port of the test's own, and a command this test does not run names the test that
+//! router gets a port of the test's own (`--port`, or the configs of `make_certs`), and a command this test does not run names the test that
 //! does; a README command neither runs nor names fails the test, so a new README line needs one.
 
 use std::path::{Path, PathBuf};
@@ -14,8 +14,9 @@ use cemd_tests::{binary, free_port, Process};
 
 /// What the walkthrough does with one README command.
 enum Handling {
-    /// Run it with these changes, then check what it made.
-    Run { shorter: Vec<(&'static str, String)>, check: fn(&Walk, &Output) },
+    /// Run it with these flags set (a shorter run, a port of the test's own), after `before` made
+    /// what the README made in a line no test runs; then check what it made.
+    Run { flags: Vec<(&'static str, String)>, before: Option<fn(&Walk)>, check: fn(&Walk, &Output) },
     /// Part of the "across machines" section, run together by [`across_machines`].
     AcrossMachines,
     /// Another test runs it (named).
@@ -60,10 +61,14 @@ fn with_flag(mut words: Vec<String>, flag: &str, value: &str) -> Vec<String> {
 }
 
 /// How the walkthrough treats the README command `line`.
-fn handle(line: &str) -> Handling {
-    let run =
-        |shorter: Vec<(&'static str, String)>, check: fn(&Walk, &Output)| Handling::Run { shorter, check };
-    let steps = |n: u64| vec![("--steps", n.to_string())];
+fn handle(line: &str, walk: &Walk) -> Handling {
+    let run = |flags: Vec<(&'static str, String)>, check: fn(&Walk, &Output)| Handling::Run {
+        flags,
+        before: None,
+        check,
+    };
+    let port = ("--port", walk.port.to_string());
+    let steps = |n: u64| vec![("--steps", n.to_string()), port.clone()];
     if line.starts_with("cemd quickstart") {
         Handling::Elsewhere("quickstart.rs")
     } else if line == "cemd up --env hopper --demos experts/hopper/demos.npz" {
@@ -88,7 +93,7 @@ fn handle(line: &str) -> Handling {
         })
     } else if line == "cemd expert --env inverted-pendulum --steps 5000" {
         // As written: its first evaluation, at 5000 steps, makes the best policy the next line records.
-        run(vec![], |w, _| {
+        run(vec![port], |w, _| {
             assert!(w.path("runs/expert/best_policy.safetensors").is_file(), "no best policy");
             let demos = Demonstrations::<f32>::read_npz(w.path("runs/expert/demos.npz")).unwrap();
             assert_eq!(demos.num_episodes(), 5);
@@ -167,23 +172,30 @@ fn handle(line: &str) -> Handling {
     } else if line
         == "cemd up --env hopper --demos experts/hopper/demos.npz --zenoh-config deploy/compose/certs/local"
     {
-        // After `deploy/compose/certs.sh deploy/compose/certs` (run by the walkthrough before).
-        run(steps(1000), |w, _| {
-            assert!(w.summary("runs/cemd/summary.json")["env_steps"].as_u64().unwrap() >= 1000);
-            assert!(w.path("deploy/compose/certs/local/router.json5").is_file());
-        })
+        // The router's port is in the configs `make_certs` writes.
+        Handling::Run {
+            flags: vec![("--steps", "1000".into())],
+            before: Some(make_certs),
+            check: |w, _| {
+                assert!(w.summary("runs/cemd/summary.json")["env_steps"].as_u64().unwrap() >= 1000);
+                assert!(w.path("deploy/compose/certs/local/router.json5").is_file());
+            },
+        }
     } else if line == "cemd-reward-server score --demos demos.npz --rollout rollout.npz --json" {
-        // rollout.npz: one episode of the expert trained above, recorded by the walkthrough.
-        run(vec![], |_, out| {
-            let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
-            for key in ["emd_greedy", "emd_exact"] {
-                assert!(v[key].as_f64().is_some_and(|x| x.is_finite() && x >= 0.0), "{key}: {}", v[key]);
-            }
-            // One reward per step of the episode, each in [0, alpha] (alpha 5 by default).
-            let r_g = v["r_g"].as_array().expect("r_g per step");
-            assert!(!r_g.is_empty() && r_g.len() == v["greedy_cost"].as_array().unwrap().len());
-            assert!(r_g.iter().all(|r| r.as_f64().is_some_and(|r| (0.0..=5.0).contains(&r))));
-        })
+        Handling::Run {
+            flags: vec![],
+            before: Some(record_rollout),
+            check: |_, out| {
+                let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+                for key in ["emd_greedy", "emd_exact"] {
+                    assert!(v[key].as_f64().is_some_and(|x| x.is_finite() && x >= 0.0), "{key}: {}", v[key]);
+                }
+                // One reward per step of the episode, each in [0, alpha] (alpha 5 by default).
+                let r_g = v["r_g"].as_array().expect("r_g per step");
+                assert!(!r_g.is_empty() && r_g.len() == v["greedy_cost"].as_array().unwrap().len());
+                assert!(r_g.iter().all(|r| r.as_f64().is_some_and(|r| (0.0..=5.0).contains(&r))));
+            },
+        }
     } else {
         panic!("README command `{line}`: the walkthrough neither runs it nor names the test that does")
     }
@@ -262,27 +274,15 @@ fn the_readmes_commands_run_as_written_and_make_what_it_says() {
     let mut ran = 0;
     for (n, words) in &commands {
         let line = words.join(" ");
-        match handle(&line) {
+        match handle(&line, &walk) {
             Handling::Elsewhere(test) => eprintln!("README.md line {n}: `{line}`: run by {test}"),
             Handling::AcrossMachines => across.push((*n, words.clone())),
-            Handling::Run { shorter, check } => {
-                if line.contains("--zenoh-config deploy/compose/certs/local") {
-                    make_certs(&walk);
+            Handling::Run { flags, before, check } => {
+                if let Some(before) = before {
+                    before(&walk);
                 }
-                if line.starts_with("cemd-reward-server score") {
-                    record_rollout(&walk);
-                }
-                let mut words = words.clone();
-                for (flag, value) in shorter {
-                    words = with_flag(words, flag, &value);
-                }
-                if words[0] == "cemd"
-                    && ["up", "expert"].contains(&words[1].as_str())
-                    && !line.contains("zenoh-config")
-                    && !line.contains("--print-config")
-                {
-                    words = with_flag(words, "--port", &walk.port.to_string());
-                }
+                let words =
+                    flags.into_iter().fold(words.clone(), |w, (flag, value)| with_flag(w, flag, &value));
                 let out = run_checked(&walk, &words, *n);
                 check(&walk, &out);
                 ran += 1;
@@ -294,8 +294,8 @@ fn the_readmes_commands_run_as_written_and_make_what_it_says() {
     assert!(ran >= 15, "only {ran} README commands ran");
 }
 
-/// `deploy/compose/certs.sh deploy/compose/certs`, as the README says before the
-/// `--zenoh-config` line, with the loopback configs moved to a port of this test's own.
+/// `deploy/compose/certs.sh deploy/compose/certs`, the README's line before its `--zenoh-config`
+/// one, with the loopback configs moved to a port of this test's own.
 fn make_certs(walk: &Walk) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let out = walk.path("deploy/compose/certs");

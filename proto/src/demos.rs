@@ -94,6 +94,8 @@ pub enum DemosProblem {
     EmptyEpisode { index: usize, end: usize },
     #[error("array `{key}` holds a non-finite value ({value}) at step {step}")]
     NonFinite { key: &'static str, step: usize, value: f64 },
+    #[error("array `{key}` has an NPY header that is not a plain array's: {reason}")]
+    BadHeader { key: &'static str, reason: String },
 }
 
 impl DemosError {
@@ -294,12 +296,74 @@ fn to_usize(v: u64) -> Result<usize, DemosProblem> {
     usize::try_from(v).map_err(|_| DemosProblem::LengthMismatch(format!("dimension {v} too large")))
 }
 
-/// Opens array `key` and checks its rank.
+/// numpy's own bound on an NPY header (`max_header_size` of `np.load`); ours take about 128.
+const MAX_HEADER_BYTES: usize = 10_000;
+/// A plain array's header nests brackets 2 deep: the dict `{...}` and its shape tuple `(...)`.
+const MAX_HEADER_NESTING: usize = 2;
+
+/// Refuses an NPY header a plain float or int array would not have, before `npyz` parses it: its
+/// Python-literal parser backtracks exponentially in the nesting of `{` (a dict or a set at each
+/// level), so a crafted header of a few hundred bytes can spin it for minutes, and a version-2
+/// header's 32-bit length would be allocated whole.
+fn check_header<R: io::Read + io::Seek>(
+    archive: &mut NpzArchive<R>,
+    key: &'static str,
+) -> Result<(), DemosProblem> {
+    let bad = |reason: String| DemosProblem::BadHeader { key, reason };
+    let entry = match archive.zip_archive().by_name(&format!("{key}.npy")) {
+        Ok(entry) => entry,
+        // Missing or unreadable entries get `npyz`'s own answer in `open_array`.
+        Err(_) => return Ok(()),
+    };
+    let mut entry = io::Read::take(entry, (12 + MAX_HEADER_BYTES) as u64);
+    let mut pre = [0u8; 8];
+    if io::Read::read_exact(&mut entry, &mut pre).is_err() || &pre[..6] != b"\x93NUMPY" {
+        return Err(bad("no NPY magic at its start".into()));
+    }
+    let length = match pre[6] {
+        1 => {
+            let mut n = [0u8; 2];
+            io::Read::read_exact(&mut entry, &mut n).map_err(|e| bad(format!("truncated: {e}")))?;
+            u16::from_le_bytes(n) as usize
+        }
+        2 | 3 => {
+            let mut n = [0u8; 4];
+            io::Read::read_exact(&mut entry, &mut n).map_err(|e| bad(format!("truncated: {e}")))?;
+            u32::from_le_bytes(n) as usize
+        }
+        v => return Err(bad(format!("NPY format version {v}.{} (1, 2 and 3 exist)", pre[7]))),
+    };
+    if length > MAX_HEADER_BYTES {
+        return Err(bad(format!("{length} bytes long (at most {MAX_HEADER_BYTES})")));
+    }
+    let mut text = vec![0u8; length];
+    io::Read::read_exact(&mut entry, &mut text).map_err(|e| bad(format!("truncated: {e}")))?;
+    let (mut depth, mut deepest) = (0usize, 0usize);
+    for &byte in &text {
+        match byte {
+            b'{' | b'[' | b'(' => {
+                depth += 1;
+                deepest = deepest.max(depth);
+            }
+            b'}' | b']' | b')' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    if deepest > MAX_HEADER_NESTING {
+        return Err(bad(format!(
+            "brackets nest {deepest} deep (a plain array's header nests {MAX_HEADER_NESTING}: the dict and its shape)"
+        )));
+    }
+    Ok(())
+}
+
+/// Opens array `key` and checks its header and rank.
 fn open_array<'a, R: io::Read + io::Seek>(
     archive: &'a mut NpzArchive<R>,
     key: &'static str,
     rank: usize,
 ) -> Result<NpyFile<impl io::Read + 'a>, DemosProblem> {
+    check_header(archive, key)?;
     let array = archive.by_name(key).map_err(DemosProblem::Io)?.ok_or(DemosProblem::MissingKey(key))?;
     if array.shape().len() != rank {
         return Err(DemosProblem::WrongRank { key, shape: array.shape().to_vec(), expected: rank });
@@ -644,6 +708,54 @@ mod tests {
             ]);
             let err = Demonstrations::<f32>::read_npz_from(io::Cursor::new(bad), "bad").unwrap_err();
             assert!(matches!(err.problem, DemosProblem::LengthMismatch(_)), "{shape}: {err}");
+        }
+    }
+
+    /// The fuzzer's hang (issue 15): `{` nested deep makes the header parser try a dict and a set
+    /// at every level. Such headers, and overlong ones, are refused before that parser runs.
+    #[test]
+    fn headers_no_plain_array_has_are_refused() {
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let plain = |shape: &str, data: &[u8]| {
+            npy(&format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}"), data)
+        };
+        let ends = npy("{'descr': '<i8', 'fortran_order': False, 'shape': (1,), }", &3i64.to_le_bytes());
+        let archive = |observations: Vec<u8>| {
+            npz(&[
+                ("observations", observations),
+                ("actions", plain("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+                ("episode_ends", ends.clone()),
+            ])
+        };
+        let read = |bytes: Vec<u8>| Demonstrations::<f32>::read_npz_from(io::Cursor::new(bytes), "crafted");
+        // The plain header passes the check and reads.
+        assert!(read(archive(plain("(3, 2)", &f32s(&[0.0; 6])))).is_ok());
+
+        let deep = format!("{}1{}", "{".repeat(40), "}".repeat(40));
+        let long = format!(
+            "{{'descr': '<f4', 'fortran_order': False, 'shape': (3, 2), 'x': '{}'}}",
+            "a".repeat(20_000)
+        );
+        let mut version2 = b"\x93NUMPY\x02\x00".to_vec();
+        version2.extend(u32::MAX.to_le_bytes());
+        let mut version9 = plain("(3, 2)", &f32s(&[0.0; 6]));
+        version9[6] = 9;
+        for (what, bytes) in [
+            ("nested", npy(&deep, &[])),
+            (
+                "structured dtype",
+                npy("{'descr': [('a', '<f4')], 'fortran_order': False, 'shape': (3,), }", &[]),
+            ),
+            ("long", npy(&long, &[])),
+            ("4 GiB length", version2),
+            ("version 9", version9),
+            ("no magic", b"PK not an npy".to_vec()),
+        ] {
+            let err = read(archive(bytes)).unwrap_err();
+            assert!(
+                matches!(err.problem, DemosProblem::BadHeader { key: "observations", .. }),
+                "{what}: {err}"
+            );
         }
     }
 }

@@ -124,3 +124,21 @@ pub fn demos_npz(bytes: &[u8]) -> Result<(), DemosError> {
     assert_eq!(again, demos, "reading is deterministic");
     Ok(())
 }
+
+/// A demonstrations archive whose `observations` header nests `{` `depth` deep: the shape of the input on which the fuzzer found the NPY header parser spinning
+/// for minutes (a dict or a set to try at every level). A seed for the fuzzer and the garbage tests.
+pub fn npz_with_nested_header(depth: usize) -> Vec<u8> {
+    let mut header = format!("{}1{}", "{".repeat(depth), "}".repeat(depth));
+    while !(10 + header.len() + 1).is_multiple_of(64) {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+    npy.extend((header.len() as u16).to_le_bytes());
+    npy.extend(header.bytes());
+    let mut npz = npyz::npz::NpzWriter::new(Cursor::new(Vec::new()));
+    let zip = npz.zip_writer();
+    zip.start_file("observations.npy", Default::default()).expect("writing to memory");
+    std::io::Write::write_all(zip, &npy).expect("writing to memory");
+    zip.finish().expect("writing to memory").into_inner()
+}

@@ -9,7 +9,7 @@
 
 use std::sync::Arc;
 
-use cemd_proto::demos::Demonstrations;
+use cemd_proto::demos::{Demonstrations, DemosProblem};
 use cemd_proto::expert_fingerprint::ExpertFingerprint;
 use cemd_proto::fuzzing;
 use cemd_proto::messages::{Pace, PolicyWeights, RewardedBatch, TransitionBatch};
@@ -144,9 +144,24 @@ fn the_demonstrations_reader_never_panics_on_mutated_archives() {
         d.write_npz(&path).unwrap();
         seeds.push(std::fs::read(&path).unwrap());
     }
+    seeds.push(fuzzing::npz_with_nested_header(24));
     let tally = fuzz("demos-npz", &seeds, ITERATIONS / 4, 6, fuzzing::demos_npz);
-    assert!(tally.accepted >= seeds.len());
+    assert!(tally.accepted >= seeds.len() - 1);
     report("demos npz", &tally);
+}
+
+/// The fuzzer's hang: 24 nested `{` made the NPY header parser try 2^24 dict-or-set readings.
+/// Refused by the header check before that parser runs (this test would not end otherwise).
+#[test]
+fn a_demonstrations_header_nested_deep_is_refused_before_parsing() {
+    for depth in [3, 24, 4000] {
+        let err = fuzzing::demos_npz(&fuzzing::npz_with_nested_header(depth)).unwrap_err();
+        assert!(
+            matches!(err.problem, DemosProblem::BadHeader { key: "observations", .. }),
+            "depth {depth}: {err}"
+        );
+        assert!(err.to_string().contains(&format!("nest {depth} deep")), "{err}");
+    }
 }
 
 #[test]
@@ -330,7 +345,7 @@ fn write_fuzz_seeds() {
             })],
         ),
         ("policy_safetensors", policies().iter().map(|n| n.to_safetensors(42)).collect()),
-        ("demos_npz", vec![std::fs::read(&npz).unwrap()]),
+        ("demos_npz", vec![std::fs::read(&npz).unwrap(), fuzzing::npz_with_nested_header(24)]),
         ("checkpoint", vec![checkpoint]),
         (
             "config_toml",

@@ -72,12 +72,41 @@ fn series(rows: &[Row], column: &str) -> Series {
         .collect()
 }
 
+/// One panel of the learning curves: its caption, y-axis name, metrics column and colour.
+struct PanelSpec {
+    caption: &'static str,
+    y_desc: &'static str,
+    column: &'static str,
+    color: RGBColor,
+}
+
+const PANELS: [PanelSpec; 3] = [
+    PanelSpec { caption: "evaluation return", y_desc: "return", column: "eval_return", color: BLUE },
+    PanelSpec { caption: "true EMD to the demonstrations", y_desc: "EMD", column: "eval_emd", color: RED },
+    PanelSpec { caption: "BC error", y_desc: "action MSE", column: "bc_error", color: RGBColor(0, 128, 0) },
+];
+
+/// The panels to draw: the return always, the others where the run logged them (an expert
+/// trained on the env reward has no demonstrations, so no EMD and no BC error: no empty panels).
+fn panels_with_data(rows: &[Row]) -> Vec<(&'static PanelSpec, Series)> {
+    PANELS
+        .iter()
+        .enumerate()
+        .map(|(i, spec)| (i, spec, series(rows, spec.column)))
+        .filter(|(i, _, data)| *i == 0 || !data.is_empty())
+        .map(|(_, spec, data)| (spec, data))
+        .collect()
+}
+
+const PANEL_WIDTH: u32 = 500;
+const PANEL_HEIGHT: u32 = 450;
+
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    caption: &str,
+    spec: &PanelSpec,
     data: &Series,
-    color: RGBColor,
 ) -> Result<(), String> {
+    let (caption, color) = (spec.caption, spec.color);
     let x_max = data.iter().map(|p| p.0).fold(1.0, f64::max);
     let (mut y_min, mut y_max) =
         data.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
@@ -91,7 +120,7 @@ fn panel<DB: DrawingBackend>(
         .margin(10)
         .margin_right(24)
         .x_label_area_size(35)
-        .y_label_area_size(55)
+        .y_label_area_size(70)
         .build_cartesian_2d(0.0..x_max, (y_min - pad)..(y_max + pad))
         .map_err(|e| e.to_string())?;
     chart
@@ -101,6 +130,7 @@ fn panel<DB: DrawingBackend>(
         .y_label_formatter(&|y| format_value(*y, span))
         .label_style(("sans-serif", 14))
         .x_desc("env steps")
+        .y_desc(spec.y_desc)
         .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(|e| e.to_string())?;
@@ -114,20 +144,22 @@ fn panel<DB: DrawingBackend>(
 fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, rows: &[Row], title: &str) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let root = root.titled(title, ("sans-serif", 24)).map_err(|e| e.to_string())?;
-    let areas = root.split_evenly((1, 3));
-    panel(&areas[0], "evaluation return", &series(rows, "eval_return"), BLUE)?;
-    panel(&areas[1], "true EMD to the demonstrations", &series(rows, "eval_emd"), RED)?;
-    panel(&areas[2], "BC error", &series(rows, "bc_error"), RGBColor(0, 128, 0))?;
+    let panels = panels_with_data(rows);
+    let areas = root.split_evenly((1, panels.len()));
+    for (area, (spec, data)) in areas.iter().zip(&panels) {
+        panel(area, spec, data)?;
+    }
     root.present().map_err(|e| e.to_string())
 }
 
-/// Writes `<stem>.png` and `<stem>.svg`.
+/// Writes `<stem>.png` and `<stem>.svg`: one panel per logged curve, 500 px wide each.
 pub fn learning_curves(rows: &[Row], title: &str, stem: &Path) -> Result<(), String> {
     register_font();
+    let size = (PANEL_WIDTH * panels_with_data(rows).len() as u32, PANEL_HEIGHT);
     let png = stem.with_extension("png");
-    draw(BitMapBackend::new(&png, (1500, 450)).into_drawing_area(), rows, title)?;
+    draw(BitMapBackend::new(&png, size).into_drawing_area(), rows, title)?;
     let svg = stem.with_extension("svg");
-    draw(SVGBackend::new(&svg, (1500, 450)).into_drawing_area(), rows, title)
+    draw(SVGBackend::new(&svg, size).into_drawing_area(), rows, title)
 }
 
 /// One curve of a comparison plot.
@@ -299,8 +331,25 @@ mod tests {
         let ticks: Vec<&str> = svg.lines().map(str::trim).filter(|l| l.ends_with('k')).collect();
         assert!(ticks.contains(&"100k"), "no formatted step ticks in the svg: {ticks:?}");
         assert!(!svg.contains("50000.0"), "float step ticks in the svg");
+        // A run without demonstrations (an expert) draws its return alone, not two empty panels.
+        let expert_rows: Vec<Row> = rows()
+            .into_iter()
+            .map(|r| {
+                let mut e = Row::default();
+                e.set("env_steps", r.get("env_steps").unwrap())
+                    .set("eval_return", r.get("eval_return").unwrap());
+                e
+            })
+            .collect();
+        assert_eq!(panels_with_data(&rows()).len(), 3);
+        assert_eq!(panels_with_data(&expert_rows).len(), 1);
+        let expert = dir.path().join("expert_curves");
+        learning_curves(&expert_rows, "expert on hopper", &expert).unwrap();
+        let svg = std::fs::read_to_string(expert.with_extension("svg")).unwrap();
+        assert!(svg.contains("evaluation return") && !svg.contains("BC error"), "expert panels: {svg:.200}");
+        assert!(svg.contains("width=\"500\""), "one 500 px panel");
         if let Ok(keep) = std::env::var("CEMD_KEEP_PLOTS") {
-            for f in ["learning_curves.png", "compare.png"] {
+            for f in ["learning_curves.png", "compare.png", "expert_curves.png"] {
                 std::fs::copy(dir.path().join(f), std::path::Path::new(&keep).join(f)).unwrap();
             }
         }

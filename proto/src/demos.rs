@@ -659,41 +659,27 @@ mod tests {
         assert!(matches!(err.problem, DemosProblem::NonFinite { .. }));
     }
 
-    /// An NPY file of `header` (a Python dict literal) and raw `data`.
-    fn npy(header: &str, data: &[u8]) -> Vec<u8> {
-        let mut h = header.to_string();
-        while !(10 + h.len() + 1).is_multiple_of(64) {
-            h.push(' ');
-        }
-        h.push('\n');
-        let mut out = b"\x93NUMPY\x01\x00".to_vec();
-        out.extend((h.len() as u16).to_le_bytes());
-        out.extend(h.bytes());
-        out.extend(data);
-        out
+    use crate::fuzzing::{npy_member as npy, npz_archive as npz};
+
+    fn f32_bytes(values: &[f32]) -> Vec<u8> {
+        values.iter().flat_map(|x| x.to_le_bytes()).collect()
     }
 
-    /// An NPZ archive in memory holding `arrays` (name, NPY bytes).
-    fn npz(arrays: &[(&str, Vec<u8>)]) -> Vec<u8> {
-        let mut npz = NpzWriter::new(io::Cursor::new(Vec::new()));
-        for (name, bytes) in arrays {
-            npz.zip_writer().start_file(format!("{name}.npy"), Default::default()).unwrap();
-            io::Write::write_all(npz.zip_writer(), bytes).unwrap();
-        }
-        npz.zip_writer().finish().unwrap().into_inner()
+    /// `episode_ends` of one 3-step episode.
+    fn ends_of_one_3_step_episode() -> Vec<u8> {
+        npy("{'descr': '<i8', 'fortran_order': False, 'shape': (1,), }", &3i64.to_le_bytes())
     }
 
     #[test]
     fn fortran_arrays_are_transposed_and_shapes_that_overflow_refused() {
-        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let fortran = |shape: &str, data: &[u8]| {
             npy(&format!("{{'descr': '<f4', 'fortran_order': True, 'shape': {shape}, }}"), data)
         };
-        let ends = npy("{'descr': '<i8', 'fortran_order': False, 'shape': (1,), }", &3i64.to_le_bytes());
+        let ends = ends_of_one_3_step_episode();
         // Column-major [3, 2]: the columns are (0, 2, 4) and (1, 3, 5).
         let good = npz(&[
-            ("observations", fortran("(3, 2)", &f32s(&[0.0, 2.0, 4.0, 1.0, 3.0, 5.0]))),
-            ("actions", fortran("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+            ("observations", fortran("(3, 2)", &f32_bytes(&[0.0, 2.0, 4.0, 1.0, 3.0, 5.0]))),
+            ("actions", fortran("(3, 1)", &f32_bytes(&[7.0, 8.0, 9.0]))),
             ("episode_ends", ends.clone()),
         ]);
         let demos = Demonstrations::<f32>::read_npz_from(io::Cursor::new(good), "good").unwrap();
@@ -703,7 +689,7 @@ mod tests {
         for shape in ["(4294967296, 4294967296)", "(2, 9223372036854775808)", "(3, 6148914691236517206)"] {
             let bad = npz(&[
                 ("observations", fortran(shape, &[])),
-                ("actions", fortran("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+                ("actions", fortran("(3, 1)", &f32_bytes(&[7.0, 8.0, 9.0]))),
                 ("episode_ends", ends.clone()),
             ]);
             let err = Demonstrations::<f32>::read_npz_from(io::Cursor::new(bad), "bad").unwrap_err();
@@ -715,21 +701,20 @@ mod tests {
     /// at every level. Such headers, and overlong ones, are refused before that parser runs.
     #[test]
     fn headers_no_plain_array_has_are_refused() {
-        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let plain = |shape: &str, data: &[u8]| {
             npy(&format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}"), data)
         };
-        let ends = npy("{'descr': '<i8', 'fortran_order': False, 'shape': (1,), }", &3i64.to_le_bytes());
+        let ends = ends_of_one_3_step_episode();
         let archive = |observations: Vec<u8>| {
             npz(&[
                 ("observations", observations),
-                ("actions", plain("(3, 1)", &f32s(&[7.0, 8.0, 9.0]))),
+                ("actions", plain("(3, 1)", &f32_bytes(&[7.0, 8.0, 9.0]))),
                 ("episode_ends", ends.clone()),
             ])
         };
         let read = |bytes: Vec<u8>| Demonstrations::<f32>::read_npz_from(io::Cursor::new(bytes), "crafted");
         // The plain header passes the check and reads.
-        assert!(read(archive(plain("(3, 2)", &f32s(&[0.0; 6])))).is_ok());
+        assert!(read(archive(plain("(3, 2)", &f32_bytes(&[0.0; 6])))).is_ok());
 
         let deep = format!("{}1{}", "{".repeat(40), "}".repeat(40));
         let long = format!(
@@ -738,7 +723,7 @@ mod tests {
         );
         let mut version2 = b"\x93NUMPY\x02\x00".to_vec();
         version2.extend(u32::MAX.to_le_bytes());
-        let mut version9 = plain("(3, 2)", &f32s(&[0.0; 6]));
+        let mut version9 = plain("(3, 2)", &f32_bytes(&[0.0; 6]));
         version9[6] = 9;
         for (what, bytes) in [
             ("nested", npy(&deep, &[])),

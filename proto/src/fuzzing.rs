@@ -125,20 +125,36 @@ pub fn demos_npz(bytes: &[u8]) -> Result<(), DemosError> {
     Ok(())
 }
 
-/// A demonstrations archive whose `observations` header nests `{` `depth` deep: the shape of the input on which the fuzzer found the NPY header parser spinning
-/// for minutes (a dict or a set to try at every level). A seed for the fuzzer and the garbage tests.
-pub fn npz_with_nested_header(depth: usize) -> Vec<u8> {
-    let mut header = format!("{}1{}", "{".repeat(depth), "}".repeat(depth));
+/// An NPY member of `header` (a Python dict literal, padded as numpy pads it) and raw `data`:
+/// hand-made arrays for the decoders' tests and seeds.
+pub fn npy_member(header: &str, data: &[u8]) -> Vec<u8> {
+    let mut header = header.to_string();
     while !(10 + header.len() + 1).is_multiple_of(64) {
         header.push(' ');
     }
     header.push('\n');
-    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
-    npy.extend((header.len() as u16).to_le_bytes());
-    npy.extend(header.bytes());
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend((header.len() as u16).to_le_bytes());
+    out.extend(header.bytes());
+    out.extend(data);
+    out
+}
+
+/// An NPZ archive in memory holding `members` (array name, NPY bytes as [`npy_member`] makes).
+pub fn npz_archive(members: &[(&str, Vec<u8>)]) -> Vec<u8> {
     let mut npz = npyz::npz::NpzWriter::new(Cursor::new(Vec::new()));
     let zip = npz.zip_writer();
-    zip.start_file("observations.npy", Default::default()).expect("writing to memory");
-    std::io::Write::write_all(zip, &npy).expect("writing to memory");
+    for (name, bytes) in members {
+        zip.start_file(format!("{name}.npy"), Default::default()).expect("writing to memory");
+        std::io::Write::write_all(zip, bytes).expect("writing to memory");
+    }
     zip.finish().expect("writing to memory").into_inner()
+}
+
+/// A demonstrations archive whose `observations` header nests `{` `depth` deep: the shape of the
+/// input on which the fuzzer found the NPY header parser spinning for minutes (a dict or a set to
+/// try at every level). A seed for the fuzzer and the garbage tests.
+pub fn npz_with_nested_header(depth: usize) -> Vec<u8> {
+    let nested = format!("{}1{}", "{".repeat(depth), "}".repeat(depth));
+    npz_archive(&[("observations", npy_member(&nested, &[]))])
 }

@@ -6,7 +6,8 @@
 //! kill -9 at any moment leaves everything resumable.
 //!
 //! ```text
-//! RESULTS/plan.toml                              the plan, as given
+//! RESULTS/plan.toml                              the plan, as given (unless it runs a part of the
+//!                                                recorded one: then RESULTS/plans/, see `record`)
 //! RESULTS/<task>/<method>/seed<k>/summary.json   written last: its presence means the run is done
 //! RESULTS/<task>/<method>/seed<k>/metrics.csv    every evaluation row of training
 //! RESULTS/<task>/<method>/seed<k>/config.toml    the run's resolved `cemd up` configuration
@@ -14,6 +15,7 @@
 //! ```
 
 pub mod plan;
+pub mod record;
 pub mod state;
 
 use std::collections::VecDeque;
@@ -131,9 +133,9 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
         return Ok(());
     }
     std::fs::create_dir_all(&dirs.results).with_context(|| format!("creating {}", dirs.results.display()))?;
-    let plan_copy = dirs.results.join("plan.toml");
     let text = std::fs::read(&args.plan).with_context(|| format!("reading {}", args.plan.display()))?;
-    cemd_proto::durable::write_atomic(&plan_copy, &text)?;
+    let recorded = record::record_plan(&dirs.results, &args.plan, &text, &plan)?;
+    tracing::info!(plan = %recorded.display(), "plan recorded");
     // Every demonstrations file is checked before any run starts.
     for task in &plan.tasks {
         if let Some(d) = plan.demos_for(task)? {

@@ -22,6 +22,7 @@ pub mod allocator;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod data_wait;
 pub mod denormals;
 pub mod evaluation;
 pub mod guard;

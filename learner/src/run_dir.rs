@@ -49,6 +49,8 @@ pub const COLUMNS: &[&str] = &[
     // Batches refused by a plausibility rule, and updates the guard skipped (both cumulative).
     "implausible",
     "skipped_updates",
+    // The longest the learner waited for data in the row's window (`data_wait`), in seconds.
+    "longest_data_wait_s",
 ];
 
 /// One log point: values by column name.

@@ -31,6 +31,7 @@ use cemd_reward_server::{ExpertConfig, ExpertSet, RewardConfig};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
+use crate::data_wait::DataWait;
 use crate::evaluation::{evaluate, EvalReport, ExpertScoring};
 use crate::methods::expert::{ExpertTransitions, Selection};
 use crate::rate_limiter::{RateLimiter, RateLimiterConfig};
@@ -180,6 +181,9 @@ pub struct RunSummary {
     /// Restarts of each component during the run (the launcher's supervision; empty otherwise).
     #[serde(default)]
     pub restarts: std::collections::BTreeMap<String, u64>,
+    /// The longest the learner waited for data since its process started ([`DataWait`]).
+    #[serde(default)]
+    pub longest_data_wait_s: f64,
 }
 
 impl RunSummary {
@@ -613,6 +617,7 @@ pub fn run(
     };
 
     let mut finished = false;
+    let mut data_wait = DataWait::default();
     loop {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested");
@@ -620,6 +625,12 @@ pub fn run(
         }
         // 1. Intake: block briefly only when there is nothing else to do.
         let may_update = offline || limiter.can_update(intake.env_steps, learner.num_updates());
+        // Waiting for data (an online learner past its first update that may not update): from
+        // here, where it would block for data, to the first point it may update again.
+        let counts_waits = |intake: &Intake, learner: &Learner| {
+            !offline && learner.num_updates() > 0 && intake.env_steps < total_steps
+        };
+        data_wait.observe(counts_waits(&intake, &learner) && !may_update, Instant::now());
         let first = if may_update { inbox.try_recv() } else { inbox.recv_timeout(Duration::from_millis(20)) };
         if let Some(d) = first {
             intake.take(&d, carried, &mut replay);
@@ -656,6 +667,7 @@ pub fn run(
         } else {
             limiter.can_update(intake.env_steps, learner.num_updates()) && !replay.is_empty()
         };
+        data_wait.observe(counts_waits(&intake, &learner) && !may_learn, Instant::now());
         if may_learn && learner.update(&replay)? {
             // The version is the update count, so it keeps increasing across a --resume and actors
             // (which only take newer versions) follow a resumed learner.
@@ -711,7 +723,8 @@ pub fn run(
                 .set("eval_progress", report.mean_progress)
                 .set("malformed", intake.counters.malformed as f64)
                 .set("implausible", intake.counters.implausible as f64)
-                .set("skipped_updates", learner.skipped_updates() as f64);
+                .set("skipped_updates", learner.skipped_updates() as f64)
+                .set("longest_data_wait_s", data_wait.take_window_s(Instant::now()));
             let optional = [
                 ("critic_loss_g", m.loss_g),
                 ("critic_loss_ub", m.loss_ub),
@@ -832,6 +845,7 @@ pub fn run(
         best_at_env_steps: schedule.best.as_ref().map(|b| b.env_steps),
         best_eval: schedule.best.map(|b| b.report),
         restarts: Default::default(),
+        longest_data_wait_s: data_wait.longest_s(Instant::now()),
     };
     if finished {
         run_dir.write_file("summary.json", serde_json::to_string_pretty(&summary)?.as_bytes())?;
@@ -1161,6 +1175,7 @@ mod tests {
             best_eval: None,
             best_at_env_steps: None,
             restarts: Default::default(),
+            longest_data_wait_s: 0.0,
         };
         assert_eq!(summary.selected_policy(), std::path::Path::new("run/policy.safetensors"));
         let best = RunSummary { best_policy_path: Some("run/best_policy.safetensors".into()), ..summary };

@@ -70,3 +70,91 @@ reward_source = "env"
     let full = |row: &Vec<&str>| row[2..].iter().all(|kib| kib.parse::<u64>().is_ok_and(|k| k > 1000));
     assert!(rows.iter().filter(|r| full(r)).count() >= 3, "{rss}");
 }
+
+/// The pid of the component whose config file is `config`, once it runs and is not `previous`
+/// (a restarted one takes a moment to come back).
+fn fresh_pid(config: &std::path::Path, previous: Option<i32>, up: &mut Process) -> i32 {
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Some(pid) = component_pid(&config.display().to_string()).filter(|p| Some(*p) != previous) {
+            return pid;
+        }
+        assert!(up.is_running(), "cemd up ended early:\n{}", up.output());
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{} did not come back:\n{}",
+            config.display(),
+            up.output()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// One actor of two killed with SIGKILL five times, ten thousand env steps apart: it is restarted
+/// each time, the run completes, and the learner, fed by the other actor meanwhile, never waits
+/// more than 2 s for data (`longest_data_wait_s` of every row and of the summary).
+#[test]
+fn an_actor_killed_five_times_never_stalls_the_learner_and_the_run_completes() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let config = dir.path().join("up.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"
+run = "actor-kills"
+env = "inverted-pendulum"
+actors = 2
+run_dir = "{run_dir}"
+total_env_steps = 100000
+router = "tcp/127.0.0.1:{port}"
+eval_every = 10000
+eval_episodes = 2
+[learner]
+reward_source = "env"
+# One update per 200 env steps: the learner outpaces its actors and waits for their data (in short
+# stretches) all run long, so a stalled data stream would show in its waits.
+[rate]
+updates_per_insert = 0.005
+"#,
+            run_dir = run_dir.display(),
+            port = free_port(),
+        ),
+    )
+    .unwrap();
+    let mut up =
+        Process::start(&binary("cemd"), &["up".into(), "--config".into(), config.display().to_string()]);
+    let actor_config = run_dir.join("components").join("actor-0.toml");
+    wait_for_steps(&run_dir, 10_000, &mut up);
+    let mut previous = None;
+    for kill in 1..=5u64 {
+        let pid = fresh_pid(&actor_config, previous, &mut up);
+        kill9(pid);
+        previous = Some(pid);
+        wait_for_steps(&run_dir, 10_000 * (kill + 1), &mut up);
+    }
+
+    let status = up.wait(Duration::from_secs(300));
+    assert!(status.success(), "the run did not complete:\n{}", up.output());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    assert!(summary["restarts"]["actor-0"].as_u64().unwrap() >= 5, "{summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 100_000, "{summary}");
+    let longest = summary["longest_data_wait_s"].as_f64().unwrap();
+    assert!(longest <= 2.0, "the learner waited {longest} s for data: {summary}");
+    let csv = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let column = header.iter().position(|c| *c == "longest_data_wait_s").unwrap();
+    let waits: Vec<f64> =
+        csv.lines().skip(1).filter_map(|l| l.split(',').nth(column)?.parse().ok()).collect();
+    eprintln!("restarts {}, longest data wait {longest:.3} s, per window {waits:?}", summary["restarts"]);
+    assert!(waits.len() >= 10, "{csv}");
+    assert!(waits.iter().all(|w| *w <= 2.0), "a window's wait exceeded 2 s: {waits:?}");
+    assert!((longest - waits.iter().fold(0.0f64, |a, w| a.max(*w))).abs() < 1e-6, "{longest} {waits:?}");
+    // The learner did wait for data (the metric measures something), after the warm-up.
+    assert!(waits[1..].iter().any(|w| *w > 0.0), "the learner never waited: {waits:?}");
+    let steps = logged_steps(&run_dir);
+    for planned in (10_000..=100_000).step_by(10_000) {
+        assert!(steps.contains(&planned), "no row at {planned}: {steps:?}");
+    }
+}

@@ -617,7 +617,12 @@ pub fn run(
     };
 
     let mut finished = false;
+    // Waiting for data counts for an online learner past its first update and short of its end:
+    // from where it would block for data to the first point it may update again.
     let mut data_wait = DataWait::default();
+    let counts_waits = |intake: &Intake, learner: &Learner| {
+        !offline && learner.num_updates() > 0 && intake.env_steps < total_steps
+    };
     loop {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {
             tracing::info!("stop requested");
@@ -625,11 +630,6 @@ pub fn run(
         }
         // 1. Intake: block briefly only when there is nothing else to do.
         let may_update = offline || limiter.can_update(intake.env_steps, learner.num_updates());
-        // Waiting for data (an online learner past its first update that may not update): from
-        // here, where it would block for data, to the first point it may update again.
-        let counts_waits = |intake: &Intake, learner: &Learner| {
-            !offline && learner.num_updates() > 0 && intake.env_steps < total_steps
-        };
         data_wait.observe(counts_waits(&intake, &learner) && !may_update, Instant::now());
         let first = if may_update { inbox.try_recv() } else { inbox.recv_timeout(Duration::from_millis(20)) };
         if let Some(d) = first {

@@ -186,13 +186,19 @@ pub fn kill9(pid: i32) {
     assert!(status.success(), "kill -s KILL {pid} failed");
 }
 
-/// The `env_steps` column of a run directory's `metrics.csv` (empty before its first row).
-pub fn logged_steps(run_dir: &Path) -> Vec<u64> {
+/// The values of `column` in a run directory's `metrics.csv`, rows where it is empty skipped
+/// (empty before the first row, or when the file has no such column).
+pub fn metrics_column(run_dir: &Path, column: &str) -> Vec<f64> {
     let Ok(csv) = std::fs::read_to_string(run_dir.join("metrics.csv")) else { return Vec::new() };
     let mut lines = csv.lines();
     let Some(header) = lines.next() else { return Vec::new() };
-    let Some(col) = header.split(',').position(|h| h == "env_steps") else { return Vec::new() };
-    lines.filter_map(|l| l.split(',').nth(col)?.parse::<f64>().ok()).map(|v| v as u64).collect()
+    let Some(col) = header.split(',').position(|h| h == column) else { return Vec::new() };
+    lines.filter_map(|l| l.split(',').nth(col)?.parse::<f64>().ok()).collect()
+}
+
+/// The `env_steps` column of a run directory's `metrics.csv` (empty before its first row).
+pub fn logged_steps(run_dir: &Path) -> Vec<u64> {
+    metrics_column(run_dir, "env_steps").into_iter().map(|v| v as u64).collect()
 }
 
 /// Waits until `metrics.csv` has a row at `steps` env steps or more; panics with the launcher's

@@ -3,39 +3,40 @@
 //! planned evaluation logged once and the restarts counted in `summary.json`; the memory of
 //! every process is sampled into `rss.csv`.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use cemd_tests::{binary, component_pid, free_port, kill9, logged_steps, wait_for_steps, Process};
+use cemd_tests::{
+    binary, component_pid, free_port, kill9, logged_steps, metrics_column, wait_for_steps, Process,
+};
 
-#[test]
-fn killed_actor_and_learner_are_restarted_and_the_run_completes() {
+/// Starts `cemd up` on the inverted pendulum, two actors, the env reward, in a fresh temporary
+/// directory, with `keys` (top-level config lines) and `tables` (after `[learner]`) added. Returns
+/// the directory (removed when dropped), the run directory and the launcher.
+fn start_up(run: &str, keys: &str, tables: &str) -> (tempfile::TempDir, PathBuf, Process) {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
     let config = dir.path().join("up.toml");
-    std::fs::write(
-        &config,
-        format!(
-            r#"
-run = "supervision"
-env = "inverted-pendulum"
-actors = 2
-run_dir = "{run_dir}"
-total_env_steps = 7000
-router = "tcp/127.0.0.1:{port}"
-eval_every = 1000
-eval_episodes = 2
-checkpoint_every = 500
-rss_every_s = 1.0
-[learner]
-reward_source = "env"
-"#,
-            run_dir = run_dir.display(),
-            port = free_port(),
-        ),
-    )
-    .unwrap();
-    let mut up =
-        Process::start(&binary("cemd"), &["up".into(), "--config".into(), config.display().to_string()]);
+    let text = format!(
+        "run = \"{run}\"\nenv = \"inverted-pendulum\"\nactors = 2\nrun_dir = \"{}\"\n\
+         router = \"tcp/127.0.0.1:{}\"\neval_episodes = 2\n{keys}\n[learner]\nreward_source = \"env\"\n{tables}",
+        run_dir.display(),
+        free_port(),
+    );
+    std::fs::write(&config, text).unwrap();
+    let up = Process::start(&binary("cemd"), &["up".into(), "--config".into(), config.display().to_string()]);
+    (dir, run_dir, up)
+}
+
+/// The run's `summary.json`.
+fn read_summary(run_dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn killed_actor_and_learner_are_restarted_and_the_run_completes() {
+    let keys = "total_env_steps = 7000\neval_every = 1000\ncheckpoint_every = 500\nrss_every_s = 1.0";
+    let (_dir, run_dir, mut up) = start_up("supervision", keys, "");
     let components = run_dir.join("components");
 
     wait_for_steps(&run_dir, 2000, &mut up);
@@ -48,8 +49,7 @@ reward_source = "env"
 
     let status = up.wait(Duration::from_secs(300));
     assert!(status.success(), "the run did not complete:\n{}", up.output());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    let summary = read_summary(&run_dir);
     assert!(summary["restarts"]["actor-0"].as_u64().unwrap() >= 1, "{summary}");
     assert_eq!(summary["restarts"]["learner"], 1, "{summary}");
     assert!(summary["env_steps"].as_u64().unwrap() >= 7000, "{summary}");
@@ -73,7 +73,7 @@ reward_source = "env"
 
 /// The pid of the component whose config file is `config`, once it runs and is not `previous`
 /// (a restarted one takes a moment to come back).
-fn fresh_pid(config: &std::path::Path, previous: Option<i32>, up: &mut Process) -> i32 {
+fn fresh_pid(config: &Path, previous: Option<i32>, up: &mut Process) -> i32 {
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
     loop {
         if let Some(pid) = component_pid(&config.display().to_string()).filter(|p| Some(*p) != previous) {
@@ -95,35 +95,13 @@ fn fresh_pid(config: &std::path::Path, previous: Option<i32>, up: &mut Process) 
 /// more than 2 s for data (`longest_data_wait_s` of every row and of the summary).
 #[test]
 fn an_actor_killed_five_times_never_stalls_the_learner_and_the_run_completes() {
-    let dir = tempfile::tempdir().unwrap();
-    let run_dir = dir.path().join("run");
-    let config = dir.path().join("up.toml");
-    std::fs::write(
-        &config,
-        format!(
-            r#"
-run = "actor-kills"
-env = "inverted-pendulum"
-actors = 2
-run_dir = "{run_dir}"
-total_env_steps = 100000
-router = "tcp/127.0.0.1:{port}"
-eval_every = 10000
-eval_episodes = 2
-[learner]
-reward_source = "env"
-# One update per 200 env steps: the learner outpaces its actors and waits for their data (in short
-# stretches) all run long, so a stalled data stream would show in its waits.
-[rate]
-updates_per_insert = 0.005
-"#,
-            run_dir = run_dir.display(),
-            port = free_port(),
-        ),
-    )
-    .unwrap();
-    let mut up =
-        Process::start(&binary("cemd"), &["up".into(), "--config".into(), config.display().to_string()]);
+    // One update per 200 env steps: the learner outpaces its actors and waits for their data (in
+    // short stretches) all run long, so a stalled data stream would show in its waits.
+    let (_dir, run_dir, mut up) = start_up(
+        "actor-kills",
+        "total_env_steps = 100000\neval_every = 10000",
+        "[rate]\nupdates_per_insert = 0.005\n",
+    );
     let actor_config = run_dir.join("components").join("actor-0.toml");
     wait_for_steps(&run_dir, 10_000, &mut up);
     let mut previous = None;
@@ -136,19 +114,14 @@ updates_per_insert = 0.005
 
     let status = up.wait(Duration::from_secs(300));
     assert!(status.success(), "the run did not complete:\n{}", up.output());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    let summary = read_summary(&run_dir);
     assert!(summary["restarts"]["actor-0"].as_u64().unwrap() >= 5, "{summary}");
     assert!(summary["env_steps"].as_u64().unwrap() >= 100_000, "{summary}");
     let longest = summary["longest_data_wait_s"].as_f64().unwrap();
     assert!(longest <= 2.0, "the learner waited {longest} s for data: {summary}");
-    let csv = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap();
-    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let column = header.iter().position(|c| *c == "longest_data_wait_s").unwrap();
-    let waits: Vec<f64> =
-        csv.lines().skip(1).filter_map(|l| l.split(',').nth(column)?.parse().ok()).collect();
+    let waits = metrics_column(&run_dir, "longest_data_wait_s");
     eprintln!("restarts {}, longest data wait {longest:.3} s, per window {waits:?}", summary["restarts"]);
-    assert!(waits.len() >= 10, "{csv}");
+    assert!(waits.len() >= 10, "a wait logged with every evaluation: {waits:?}");
     assert!(waits.iter().all(|w| *w <= 2.0), "a window's wait exceeded 2 s: {waits:?}");
     assert!((longest - waits.iter().fold(0.0f64, |a, w| a.max(*w))).abs() < 1e-6, "{longest} {waits:?}");
     // The learner did wait for data (the metric measures something), after the warm-up.

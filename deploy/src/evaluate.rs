@@ -47,6 +47,10 @@ pub struct EvaluateArgs {
     /// Expert and agent atoms are observations only.
     #[arg(long)]
     pub state_only: bool,
+    /// Dimensions whose expert std is at most this are not standardised (`expert.min_std`; the
+    /// paper-lite grid uses 1e-3 from walker2d on).
+    #[arg(long, default_value_t = 0.0)]
+    pub min_std: f64,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -112,7 +116,8 @@ pub fn evaluate_file(
 
 /// `cemd evaluate`: evaluates and prints a table, or one JSON object with `--json`.
 pub fn run(args: &EvaluateArgs) -> anyhow::Result<Evaluation> {
-    let mut expert = ExpertConfig { state_only: args.state_only, ..Default::default() };
+    let mut expert =
+        ExpertConfig { state_only: args.state_only, min_std: args.min_std, ..Default::default() };
     if let Some(k) = args.subsample {
         expert.subsample = k;
     }

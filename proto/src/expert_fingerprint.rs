@@ -21,6 +21,8 @@ pub struct ExpertFingerprint {
     pub offsets_seed: u64,
     pub state_only: bool,
     pub standardize: bool,
+    /// A dimension whose expert std is at most this is not standardised (scale 1).
+    pub min_std: f64,
     pub alpha: f64,
     pub beta: f64,
     /// The horizon T (agent atom mass `1/T - mass_epsilon`, `sigma = beta T / sqrt(D)`).
@@ -57,6 +59,7 @@ impl ExpertFingerprint {
             );
         }
         for (field, v) in [
+            ("expert.min_std", self.min_std),
             ("expert.alpha", self.alpha),
             ("expert.beta", self.beta),
             ("expert.mass_epsilon", self.mass_epsilon),
@@ -64,6 +67,9 @@ impl ExpertFingerprint {
             if !v.is_finite() {
                 return invalid(field, format!("{v} is not finite"));
             }
+        }
+        if self.min_std < 0.0 {
+            return invalid("expert.min_std", format!("{} is negative", self.min_std));
         }
         Ok(())
     }
@@ -77,6 +83,7 @@ impl ExpertFingerprint {
             ("offsets seed", self.offsets_seed == other.offsets_seed),
             ("state-only", self.state_only == other.state_only),
             ("standardize", self.standardize == other.standardize),
+            ("min std", self.min_std == other.min_std),
             ("alpha", self.alpha == other.alpha),
             ("beta", self.beta == other.beta),
             ("T", self.horizon == other.horizon),
@@ -101,12 +108,13 @@ impl std::fmt::Display for ExpertFingerprint {
         write!(
             f,
             "demos sha256 {}, episodes {episodes}, subsample {}, offsets seed {}, state-only {}, \
-             standardize {}, alpha {}, beta {}, T {}, mass epsilon {}",
+             standardize {}, min std {}, alpha {}, beta {}, T {}, mass epsilon {}",
             self.demos_sha256.get(..16).unwrap_or(&self.demos_sha256),
             self.subsample,
             self.offsets_seed,
             self.state_only,
             self.standardize,
+            self.min_std,
             self.alpha,
             self.beta,
             self.horizon,
@@ -127,6 +135,7 @@ pub(crate) mod tests {
             offsets_seed: 0,
             state_only: false,
             standardize: true,
+            min_std: 0.0,
             alpha: 5.0,
             beta: 5.0,
             horizon: 1000,
@@ -148,7 +157,10 @@ pub(crate) mod tests {
             "{text}"
         );
         assert!(text.contains("T 250, mass epsilon 0.000001; learner: demos sha256"), "{text}");
-        assert!(text.contains("subsample 20, offsets seed 0, state-only false, standardize true"), "{text}");
+        assert!(
+            text.contains("subsample 20, offsets seed 0, state-only false, standardize true, min std 0"),
+            "{text}"
+        );
         assert!(text.ends_with("T 1000, mass epsilon 0.000001"), "{text}");
     }
 
@@ -161,6 +173,7 @@ pub(crate) mod tests {
             ExpertFingerprint { offsets_seed: 1, ..ours.clone() },
             ExpertFingerprint { state_only: true, ..ours.clone() },
             ExpertFingerprint { standardize: false, ..ours.clone() },
+            ExpertFingerprint { min_std: 1e-3, ..ours.clone() },
             ExpertFingerprint { alpha: 4.0, ..ours.clone() },
             ExpertFingerprint { beta: 20.0, ..ours.clone() },
             ExpertFingerprint { mass_epsilon: 0.0, ..ours.clone() },

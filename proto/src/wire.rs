@@ -9,8 +9,8 @@ use thiserror::Error;
 
 /// Bumped on every incompatible change of any message. 2: rewarded batches carry the reward
 /// server's expert-set fingerprint. 3: transition batches lose their `evaluation` flag (a rollout
-/// is scored by the reward server's `score` queryable instead).
-pub const FORMAT_VERSION: u16 = 3;
+/// is scored by the reward server's `score` queryable instead). 4: the fingerprint's `min_std`.
+pub const FORMAT_VERSION: u16 = 4;
 /// Largest encoded message accepted (weights of the largest policy are well under 1 MiB).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 

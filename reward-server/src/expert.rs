@@ -7,7 +7,9 @@
 //! 3. an atom is `[observation, action]`, or the observation alone in state-only mode;
 //! 4. standardise every dimension with the expert atoms' mean and standard deviation (ddof 0); a
 //!    dimension that is constant over the expert atoms keeps scale 1 (scikit-learn's guard, which PWIL
-//!    inherits).
+//!    inherits); so does one whose std is at most `min_std` (off by default, as in PWIL), for the
+//!    dimensions a planar robot holds at zero up to the simulator's rounding (std about 1e-7 to
+//!    1e-5), which standardising would blow up into the largest of all distances.
 
 use cemd_proto::demos::{Demonstrations, Scalar};
 use rand::seq::SliceRandom;
@@ -30,11 +32,15 @@ pub struct ExpertConfig {
     pub state_only: bool,
     /// Standardise atoms with the expert atoms' per-dimension mean and std (PWIL does).
     pub standardize: bool,
+    /// A dimension whose expert std is at most this is constant (scale 1, not its std). 0: only
+    /// scikit-learn's ulp guard (PWIL's). The shipped planar robots' structurally-zero dimensions
+    /// have std 3e-6 to 1.4e-5 and every other dimension at least 9e-3, so 1e-3 parts them.
+    pub min_std: f64,
 }
 
 impl Default for ExpertConfig {
     fn default() -> Self {
-        Self { demos_count: None, subsample: 20, state_only: false, standardize: true }
+        Self { demos_count: None, subsample: 20, state_only: false, standardize: true, min_std: 0.0 }
     }
 }
 
@@ -81,6 +87,12 @@ impl ExpertSet {
         if config.subsample == 0 {
             return Err(RewardError::Config("subsample must be at least 1".into()));
         }
+        if !(config.min_std.is_finite() && config.min_std >= 0.0) {
+            return Err(RewardError::Config(format!(
+                "min_std {} must be finite and at least 0",
+                config.min_std
+            )));
+        }
         let available = demos.num_episodes();
         let count = config.demos_count.unwrap_or(available);
         if count == 0 || count > available {
@@ -108,8 +120,11 @@ impl ExpertSet {
             }
         }
         let len = raw.len() / dim;
-        let (mean, scale) =
-            if config.standardize { mean_and_scale(&raw, dim) } else { (vec![0.0; dim], vec![1.0; dim]) };
+        let (mean, scale) = if config.standardize {
+            mean_and_scale(&raw, dim, config.min_std)
+        } else {
+            (vec![0.0; dim], vec![1.0; dim])
+        };
         let mut set = Self {
             obs_dim: demos.obs_dim,
             act_dim: demos.act_dim,
@@ -304,10 +319,11 @@ impl ExpertSet {
     }
 }
 
-/// Per-dimension mean and std (ddof 0) of row-major atoms; a constant dimension gets scale 1.
+/// Per-dimension mean and std (ddof 0) of row-major atoms; a constant dimension, or one whose std
+/// is at most `min_std`, gets scale 1.
 /// Sums run in numpy's order (`np.mean(axis=0)`, `np.std(axis=0)`): row by row, except for a single
 /// column, which numpy reduces pairwise as a contiguous axis.
-fn mean_and_scale(atoms: &[f64], dim: usize) -> (Vec<f64>, Vec<f64>) {
+fn mean_and_scale(atoms: &[f64], dim: usize, min_std: f64) -> (Vec<f64>, Vec<f64>) {
     let rows = atoms.len() / dim;
     let n = rows as f64;
     let column_sum = |k: usize, term: &dyn Fn(f64) -> f64| {
@@ -324,7 +340,7 @@ fn mean_and_scale(atoms: &[f64], dim: usize) -> (Vec<f64>, Vec<f64>) {
             let var = column_sum(k, &|v| (v - m) * (v - m)) / n;
             // A constant column can show a variance of a few ulps of its mean: scikit-learn's bound.
             let constant_bound = (n * m.abs() * f64::EPSILON).powi(2);
-            if var <= constant_bound {
+            if var <= constant_bound || var.sqrt() <= min_std {
                 1.0
             } else {
                 var.sqrt()
@@ -410,8 +426,13 @@ mod tests {
 
     #[test]
     fn demos_count_and_state_only() {
-        let config =
-            ExpertConfig { demos_count: Some(2), subsample: 1, state_only: true, standardize: false };
+        let config = ExpertConfig {
+            demos_count: Some(2),
+            subsample: 1,
+            state_only: true,
+            standardize: false,
+            min_std: 0.0,
+        };
         let set = ExpertSet::build(&demos(), &config, 1).unwrap();
         assert_eq!(set.episodes().len(), 2);
         assert_eq!(set.dim(), 2);
@@ -440,6 +461,30 @@ mod tests {
         assert!((out[0] - 1.0).abs() < 1e-6 && out[1].abs() < 1e-12);
     }
 
+    /// A dimension held at zero up to rounding (values ±1e-6: std 1e-6) is standardised by its std
+    /// unless `min_std` says it is constant; then an agent at pi there (a flipped planar robot's
+    /// roll) sits pi from the expert in that dimension, not pi/1e-6.
+    #[test]
+    fn a_dimension_whose_std_is_below_min_std_is_constant() {
+        let obs: Vec<f32> = (0..6).map(|t| if t % 2 == 0 { 1e-6 } else { -1e-6 }).collect();
+        let act: Vec<f32> = (0..6).map(|t| t as f32).collect();
+        let d = Demonstrations::new(1, 1, obs, act, vec![6], None).unwrap();
+        let plain = ExpertSet::build(&d, &ExpertConfig { subsample: 1, ..Default::default() }, 0).unwrap();
+        let std = plain.transform().1[0];
+        assert!((std - 1e-6).abs() < 1e-12, "{std}");
+        let config = ExpertConfig { subsample: 1, min_std: 1e-3, ..Default::default() };
+        let guarded = ExpertSet::build(&d, &config, 0).unwrap();
+        assert_eq!(guarded.transform().1[0], 1.0);
+        // The action's std (1.7078, from 0..6) is above the bound: still standardised.
+        assert!((guarded.transform().1[1] - (35.0f64 / 12.0).sqrt()).abs() < 1e-12);
+        let mut out = [0.0; 2];
+        guarded.agent_atom(&[std::f32::consts::PI], &[2.5], &mut out).unwrap();
+        assert!((out[0] - std::f64::consts::PI).abs() < 1e-6, "{out:?}");
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let config = ExpertConfig { subsample: 1, min_std: bad, ..Default::default() };
+            assert!(matches!(ExpertSet::build(&d, &config, 0), Err(RewardError::Config(_))), "{bad}");
+        }
+    }
     #[test]
     fn agent_atom_refuses_bad_input() {
         let set = ExpertSet::build(&demos(), &ExpertConfig::default(), 0).unwrap();

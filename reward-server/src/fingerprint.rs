@@ -33,6 +33,7 @@ pub fn fingerprint(
         offsets_seed: seed,
         state_only: expert.state_only,
         standardize: expert.standardize,
+        min_std: expert.min_std,
         alpha: reward.alpha,
         beta: reward.beta,
         horizon: reward.horizon()? as u64,

@@ -67,6 +67,9 @@ struct ScoreArgs {
     /// Do not standardise atoms.
     #[arg(long)]
     no_standardize: bool,
+    /// Dimensions whose expert std is at most this are not standardised (0: PWIL's guard only).
+    #[arg(long, default_value_t = 0.0)]
+    min_std: f64,
     /// Reward scale alpha.
     #[arg(long, default_value_t = RewardConfig::default().alpha)]
     alpha: f64,
@@ -152,6 +155,7 @@ fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
             subsample: args.subsample,
             state_only: args.state_only,
             standardize: !args.no_standardize,
+            min_std: args.min_std,
         },
         reward: RewardConfig {
             alpha: args.alpha,

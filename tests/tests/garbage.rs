@@ -31,6 +31,7 @@ fn fingerprint() -> ExpertFingerprint {
         offsets_seed: 0,
         state_only: false,
         standardize: true,
+        min_std: 0.0,
         alpha: 5.0,
         beta: 5.0,
         horizon: 1000,

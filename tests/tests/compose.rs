@@ -16,6 +16,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use cemd_fabric::Inbox;
+use cemd_proto::messages::{StreamId, TransitionBatch};
+use cemd_proto::wire::decode;
 use cemd_tests::{binary, free_port, json};
 use zenoh::{Config, Wait};
 
@@ -181,13 +183,70 @@ struct Seen {
     /// The reward server's dropped episodes by actor id.
     dropped_by_actor: std::collections::BTreeMap<u32, u64>,
     policy_refused: u64,
+    /// The step each open episode stream's next batch must start at (an actor runs several
+    /// environments, so several of its streams are open at once).
+    next_step: std::collections::BTreeMap<StreamId, u32>,
+    /// Per actor: its newest incarnation, and the first episode of it whose step 0 the monitor saw
+    /// (a later episode began after the monitor subscribed, so its start must be seen too).
+    incarnation: std::collections::BTreeMap<u32, (u64, Option<u64>)>,
+    broken: std::collections::BTreeSet<StreamId>,
+    /// Episodes whose transitions the monitor saw broken (a gap in the steps, a start missed, or an
+    /// episode left open by an incarnation that was restarted), by actor: what the reward server
+    /// must drop, counted independently from the messages on the wire.
+    broken_by_actor: std::collections::BTreeMap<u32, u64>,
 }
 
 impl Seen {
+    /// Follows each episode stream step by step, counting the broken ones.
+    fn follow(&mut self, batch: &TransitionBatch) {
+        let stream = batch.stream;
+        let (incarnation, first_start) =
+            self.incarnation.entry(stream.actor).or_insert((stream.incarnation, None));
+        if stream.incarnation > *incarnation {
+            // Restarted: what the old incarnation left open never ends.
+            let left: Vec<StreamId> = self
+                .next_step
+                .keys()
+                .filter(|s| s.actor == stream.actor && s.incarnation < stream.incarnation)
+                .copied()
+                .collect();
+            for s in left {
+                self.next_step.remove(&s);
+                self.broken.insert(s);
+                *self.broken_by_actor.entry(s.actor).or_default() += 1;
+            }
+            (*incarnation, *first_start) = (stream.incarnation, None);
+        }
+        if self.broken.contains(&stream) {
+            return;
+        }
+        let intact = match self.next_step.get(&stream) {
+            Some(&next) => batch.first_step == next,
+            None if batch.first_step == 0 => {
+                first_start.get_or_insert(stream.episode);
+                true
+            }
+            // An episode that began before the monitor subscribed is followed from here on.
+            None => first_start.is_none_or(|first| stream.episode < first),
+        };
+        if !intact {
+            self.next_step.remove(&stream);
+            self.broken.insert(stream);
+            *self.broken_by_actor.entry(stream.actor).or_default() += 1;
+        } else if batch.ends_episode() {
+            self.next_step.remove(&stream);
+        } else {
+            self.next_step.insert(stream, batch.first_step + batch.steps() as u32);
+        }
+    }
+
     fn absorb(&mut self, inbox: &Inbox) {
         while let Some(d) = inbox.try_recv() {
             if let Some(actor) = d.key.rsplit_once("/transitions/").and_then(|(_, id)| id.parse().ok()) {
                 self.actors.insert(actor, Instant::now());
+                if let Ok(batch) = decode::<TransitionBatch>(&d.payload) {
+                    self.follow(&batch);
+                }
                 continue;
             }
             // An actor's metrics come every second even while the rate limiter holds it back.
@@ -281,11 +340,13 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
             if Instant::now() > deadline {
                 panic!(
                     "timed out waiting for {what}: transitions seen from actors {:?}, metrics from {:?}, \
-                     learner updates up to {:?}, episodes dropped by actor {:?}\n{}",
+                     learner updates up to {:?}, episodes dropped by actor {:?}, seen broken on the \
+                     wire by actor {:?}\n{}",
                     seen.actors.keys().collect::<Vec<_>>(),
                     seen.heard.keys().collect::<Vec<_>>(),
                     seen.updates.iter().max(),
                     seen.dropped_by_actor,
+                    seen.broken_by_actor,
                     cluster.diagnosis()
                 );
             }
@@ -308,6 +369,7 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
     let kill_inside =
         r#"for p in /proc/[0-9]*; do grep -q '^cemd' $p/comm 2>/dev/null && kill -9 ${p#/proc/}; done; true"#;
     run(Command::new("docker").args(["exec", &actors[2], "bash", "-c", kill_inside]));
+    let (restarted_id, killed_inside_at) = (cemd::node::actor_id_of_host(&actors[2][..12]), Instant::now());
     let cut = &actors[1];
     let cut_id = cemd::node::actor_id_of_host(&cut[..12]);
     run(Command::new("docker").args(["network", "disconnect", &cluster.network(), cut]));
@@ -371,13 +433,34 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
         seen.absorb(&inbox);
     }
     phase("the cut-off actor heard again");
-    // The cut-off actor's broken episode is dropped and counted under its id: at its gap, or once
-    // idle for 20 s (CEMD_SET's `abandoned_after_s`) if it began a new one; so are the killed
-    // actors' open episodes.
-    wait_for(&mut seen, "the reward server to drop the cut-off actor's broken episode", 120, &|s| {
-        s.dropped_by_actor.get(&cut_id).is_some_and(|&n| n >= 1)
+    // Whether the cut broke an episode depends on timing: an actor the rate limiter held back
+    // sent nothing while cut off, and goes on with the next step of the same episode. So the monitor
+    // follows the actors' steps on the wire, and every episode it saw broken must be dropped and
+    // counted under the actor's id (at its gap, or once idle for 20 s, CEMD_SET's
+    // `abandoned_after_s`, if the actor began a new one): the cut-off actor's, once its steps after
+    // its return are seen, and the restarted actor's (killed inside its container, it left its
+    // open episode behind), once its new incarnation's are.
+    let settled = |s: &Seen, id: u32, since: Instant| {
+        let broken = s.broken_by_actor.get(&id).copied().unwrap_or(0);
+        let dropped = s.dropped_by_actor.get(&id).copied().unwrap_or(0);
+        s.actors.get(&id).is_some_and(|&t| t > since) && dropped >= broken
+    };
+    wait_for(&mut seen, "the reward server to drop the broken episodes", 120, &|s| {
+        settled(s, cut_id, back) && settled(s, restarted_id, killed_inside_at)
     });
-    phase("the cut-off actor's broken episode dropped");
+    let counts = |id| {
+        let count = |m: &std::collections::BTreeMap<u32, u64>| m.get(&id).copied().unwrap_or(0);
+        format!(
+            "{} seen broken on the wire, {} dropped",
+            count(&seen.broken_by_actor),
+            count(&seen.dropped_by_actor)
+        )
+    };
+    phase(&format!(
+        "broken episodes dropped: the cut-off actor's ({}), the restarted actor's ({})",
+        counts(cut_id),
+        counts(restarted_id)
+    ));
 
     // The run completes: the learner exits 0 and its summary is in the volume. How long that takes
     // depends on the machine's load (a busy 2-core machine ran it at 31 updates/s), so the test

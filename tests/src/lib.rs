@@ -180,6 +180,25 @@ pub fn component_pid(needle: &str) -> Option<i32> {
     None
 }
 
+/// The pid of the running component whose config file is `config`, once it is not `previous`: a
+/// restarted one takes a moment to come back. Panics if `up` ends or `secs` pass first.
+pub fn restarted_component(config: &Path, previous: Option<i32>, up: &mut Process, secs: u64) -> i32 {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Some(pid) = component_pid(&config.display().to_string()).filter(|p| Some(*p) != previous) {
+            return pid;
+        }
+        assert!(up.is_running(), "cemd up ended early:\n{}", up.output());
+        assert!(Instant::now() < deadline, "{} did not come back:\n{}", config.display(), up.output());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A run directory's `summary.json`.
+pub fn read_summary(run_dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap()
+}
+
 /// Kills `pid` with SIGKILL.
 pub fn kill9(pid: i32) {
     let status = Command::new("kill").args(["-s", "KILL", &pid.to_string()]).status().expect("kill");

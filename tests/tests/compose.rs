@@ -200,26 +200,22 @@ impl Seen {
     /// Follows each episode stream step by step, counting the broken ones.
     fn follow(&mut self, batch: &TransitionBatch) {
         let stream = batch.stream;
-        let (incarnation, first_start) =
-            self.incarnation.entry(stream.actor).or_insert((stream.incarnation, None));
-        if stream.incarnation > *incarnation {
+        let newest = self.incarnation.entry(stream.actor).or_insert((stream.incarnation, None)).0;
+        if stream.incarnation > newest {
             // Restarted: what the old incarnation left open never ends.
+            self.incarnation.insert(stream.actor, (stream.incarnation, None));
             let left: Vec<StreamId> = self
                 .next_step
                 .keys()
                 .filter(|s| s.actor == stream.actor && s.incarnation < stream.incarnation)
                 .copied()
                 .collect();
-            for s in left {
-                self.next_step.remove(&s);
-                self.broken.insert(s);
-                *self.broken_by_actor.entry(s.actor).or_default() += 1;
-            }
-            (*incarnation, *first_start) = (stream.incarnation, None);
+            left.into_iter().for_each(|s| self.mark_broken(s));
         }
         if self.broken.contains(&stream) {
             return;
         }
+        let first_start = &mut self.incarnation.get_mut(&stream.actor).expect("entered above").1;
         let intact = match self.next_step.get(&stream) {
             Some(&next) => batch.first_step == next,
             None if batch.first_step == 0 => {
@@ -230,14 +226,18 @@ impl Seen {
             None => first_start.is_none_or(|first| stream.episode < first),
         };
         if !intact {
-            self.next_step.remove(&stream);
-            self.broken.insert(stream);
-            *self.broken_by_actor.entry(stream.actor).or_default() += 1;
+            self.mark_broken(stream);
         } else if batch.ends_episode() {
             self.next_step.remove(&stream);
         } else {
             self.next_step.insert(stream, batch.first_step + batch.steps() as u32);
         }
+    }
+
+    fn mark_broken(&mut self, stream: StreamId) {
+        self.next_step.remove(&stream);
+        self.broken.insert(stream);
+        *self.broken_by_actor.entry(stream.actor).or_default() += 1;
     }
 
     fn absorb(&mut self, inbox: &Inbox) {

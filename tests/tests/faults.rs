@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use cemd_fabric::Inbox;
 use cemd_proto::demos::Demonstrations;
@@ -23,7 +23,8 @@ use cemd_proto::wire::decode;
 use cemd_reward_server::service::ServerConfig;
 use cemd_reward_server::{ExpertSet, StreamRewarder};
 use cemd_tests::{
-    binary, component_pid, json, kill9, logged_steps, noise, wait_for_steps, Process, RouterProcess,
+    binary, component_pid, json, kill9, logged_steps, noise, read_summary, restarted_component,
+    wait_for_steps, Process, RouterProcess,
 };
 
 const ENV: &str = "halfcheetah";
@@ -97,24 +98,11 @@ fn start_up(run: &Run) -> Process {
     Process::start(&binary("cemd"), &["up".into(), "--config".into(), run.config.display().to_string()])
 }
 
-fn summary(run_dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap()
-}
-
 /// Kills the running reward server and waits until its successor runs; returns the new pid.
 fn kill_reward_server(config: &Path, up: &mut Process) -> i32 {
-    let needle = config.display().to_string();
-    let old = component_pid(&needle).expect("the reward server runs");
+    let old = component_pid(&config.display().to_string()).expect("the reward server runs");
     kill9(old);
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        if let Some(new) = component_pid(&needle).filter(|&p| p != old) {
-            return new;
-        }
-        assert!(up.is_running(), "cemd up ended after the reward server was killed:\n{}", up.output());
-        assert!(Instant::now() < deadline, "the reward server was not restarted:\n{}", up.output());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    restarted_component(config, Some(old), up, 120)
 }
 
 fn drain(inbox: &Inbox) -> Vec<Vec<u8>> {
@@ -142,7 +130,7 @@ fn a_killed_reward_server_is_restarted_and_every_reward_that_reaches_replay_is_r
     assert!(status.success(), "the run did not complete:\n{}", up.output());
     std::thread::sleep(Duration::from_millis(500));
 
-    let s = summary(&run.run_dir);
+    let s = read_summary(&run.run_dir);
     assert_eq!(s["restarts"]["reward-server-0"], 2, "{s}");
     assert!(s["env_steps"].as_u64().unwrap() >= TOTAL_STEPS, "{s}");
     assert_eq!(s["implausible"], 0, "no rewarded batch that reached the learner broke its episode: {s}");
@@ -223,7 +211,7 @@ fn after_the_router_restarts_every_component_reconnects_and_the_run_completes() 
 
     let status = up.wait(Duration::from_secs(400));
     assert!(status.success(), "the run did not complete after the router restarted:\n{}", up.output());
-    let s = summary(&run.run_dir);
+    let s = read_summary(&run.run_dir);
     assert!(s["env_steps"].as_u64().unwrap() >= TOTAL_STEPS, "{s}");
     let restarts = s["restarts"].as_object().expect("restarts in the summary");
     assert!(restarts.values().all(|n| n.as_u64() == Some(0)), "every component reconnected; none died: {s}");

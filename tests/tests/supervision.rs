@@ -3,11 +3,12 @@
 //! planned evaluation logged once and the restarts counted in `summary.json`; the memory of
 //! every process is sampled into `rss.csv`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use cemd_tests::{
-    binary, component_pid, free_port, kill9, logged_steps, metrics_column, wait_for_steps, Process,
+    binary, component_pid, free_port, kill9, logged_steps, metrics_column, read_summary, restarted_component,
+    wait_for_steps, Process,
 };
 
 /// Starts `cemd up` on the inverted pendulum, two actors, the env reward, in a fresh temporary
@@ -26,11 +27,6 @@ fn start_up(run: &str, keys: &str, tables: &str) -> (tempfile::TempDir, PathBuf,
     std::fs::write(&config, text).unwrap();
     let up = Process::start(&binary("cemd"), &["up".into(), "--config".into(), config.display().to_string()]);
     (dir, run_dir, up)
-}
-
-/// The run's `summary.json`.
-fn read_summary(run_dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap()
 }
 
 #[test]
@@ -71,25 +67,6 @@ fn killed_actor_and_learner_are_restarted_and_the_run_completes() {
     assert!(rows.iter().filter(|r| full(r)).count() >= 3, "{rss}");
 }
 
-/// The pid of the component whose config file is `config`, once it runs and is not `previous`
-/// (a restarted one takes a moment to come back).
-fn fresh_pid(config: &Path, previous: Option<i32>, up: &mut Process) -> i32 {
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    loop {
-        if let Some(pid) = component_pid(&config.display().to_string()).filter(|p| Some(*p) != previous) {
-            return pid;
-        }
-        assert!(up.is_running(), "cemd up ended early:\n{}", up.output());
-        assert!(
-            std::time::Instant::now() < deadline,
-            "{} did not come back:\n{}",
-            config.display(),
-            up.output()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 /// One actor of two killed with SIGKILL five times, ten thousand env steps apart: it is restarted
 /// each time, the run completes, and the learner, fed by the other actor meanwhile, never waits
 /// more than 2 s for data (`longest_data_wait_s` of every row and of the summary).
@@ -106,7 +83,7 @@ fn an_actor_killed_five_times_never_stalls_the_learner_and_the_run_completes() {
     wait_for_steps(&run_dir, 10_000, &mut up);
     let mut previous = None;
     for kill in 1..=5u64 {
-        let pid = fresh_pid(&actor_config, previous, &mut up);
+        let pid = restarted_component(&actor_config, previous, &mut up, 60);
         kill9(pid);
         previous = Some(pid);
         wait_for_steps(&run_dir, 10_000 * (kill + 1), &mut up);

@@ -140,7 +140,9 @@ pub fn up(config: &UpConfig, stop: &AtomicBool, show_progress: bool) -> anyhow::
         let Some(demos) = &config.demos else {
             bail!("the emd reward source needs demonstrations: set `demos` (or --demos)");
         };
-        Demonstrations::read_npz(demos)?;
+        // The expert set too (a few hundred atoms): its settings are refused here, not by the
+        // reward server after every process started.
+        cemd_reward_server::ExpertSet::build(&Demonstrations::read_npz(demos)?, &config.expert, config.seed)?;
     }
     if config.resume {
         match cemd_learner::resume::state(&config.run_dir)? {

@@ -154,3 +154,21 @@ fn the_file_then_the_shorthands_then_set_later_wins() {
     assert_eq!(at(&a, "shard"), at(&b, "shard"));
     assert_eq!(at(&a, "shard.count").as_integer(), Some(3));
 }
+
+/// Expert-set settings no expert set can be built with are refused by `cemd up` before any
+/// process starts (nothing is written to the run directory), naming the setting.
+#[test]
+fn up_refuses_impossible_expert_settings_before_starting_anything() {
+    let demos = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experts/hopper/demos.npz");
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let port = cemd_tests::free_port().to_string();
+    for (set, named) in [("expert.min_std=-1", "min_std -1"), ("expert.subsample=0", "subsample")] {
+        let args = ["up", "--env", "hopper", "--steps", "2000", "--set", set, "--port", &port];
+        let mut args = args.to_vec();
+        args.extend(["--demos", demos.to_str().unwrap(), "--run-dir", run_dir.to_str().unwrap()]);
+        let err = refused("cemd", &args);
+        assert!(err.contains(named), "{set}: {err}");
+        assert!(!run_dir.exists(), "{set}: the run directory was created before the refusal");
+    }
+}

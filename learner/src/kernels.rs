@@ -36,6 +36,8 @@ fn f32_slice_mut<'a>(
 pub enum Activation {
     Relu,
     Identity,
+    /// `tanh(z)` by [`fast_tanh`]: the DAC discriminator's hidden layers.
+    Tanh,
     /// `tanh(z) * scale + center` per output dimension: TD3's bounded action head, onto the task's
     /// action box (`scale` its half ranges, `center` its centers; see [`Activation::tanh_onto`]).
     TanhBox {
@@ -93,6 +95,7 @@ impl InplaceOp2 for BiasAct<'_> {
                 match self.0 {
                     Activation::Relu => zr.iter_mut().zip(bg).for_each(|(z, b)| *z = (*z + b).max(0.0)),
                     Activation::Identity => zr.iter_mut().zip(bg).for_each(|(z, b)| *z += b),
+                    Activation::Tanh => zr.iter_mut().zip(bg).for_each(|(z, b)| *z = fast_tanh(*z + b)),
                     Activation::TanhBox { scale, center } => zr
                         .iter_mut()
                         .zip(bg)
@@ -132,6 +135,7 @@ impl InplaceOp2 for ActGrad<'_> {
             // An unconditional store of a select vectorises; a conditional store does not.
             Activation::Relu => dy.iter_mut().zip(y).for_each(|(d, y)| *d = if *y > 0.0 { *d } else { 0.0 }),
             Activation::Identity => unreachable!("handled above"),
+            Activation::Tanh => dy.iter_mut().zip(y).for_each(|(d, y)| *d *= 1.0 - y * y),
             // y = s tanh(z) + c  =>  dy/dz = s (1 - tanh^2) = s - (y - c)^2 / s, row by row.
             Activation::TanhBox { scale, center } => {
                 let width = scale.len();
@@ -151,6 +155,30 @@ impl InplaceOp2 for ActGrad<'_> {
         }
         Ok(())
     }
+}
+
+/// `tanh(x)` to within 5e-7 (8 ulp near +-1), as a rational function that vectorises: libm's
+/// `tanhf` goes through `expm1f` one value at a time, and took 30% of a DAC update (its
+/// discriminator has two tanh layers). The minimax coefficients are Eigen's
+/// `generic_fast_tanh_float`, a degree-13 odd numerator over a degree-6 even denominator on
+/// `[-9, 9]`, beyond which `tanh` rounds to +-1 in f32.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    const NUM: [f32; 7] = [
+        4.893_524_6e-3,
+        6.372_619_3e-4,
+        1.485_722_4e-5,
+        5.122_297e-8,
+        -8.604_672e-11,
+        2.000_188e-13,
+        -2.760_768_5e-16,
+    ];
+    const DEN: [f32; 4] = [4.893_525e-3, 2.268_434_6e-3, 1.185_347e-4, 1.198_258_4e-6];
+    let x = x.clamp(-9.0, 9.0);
+    let x2 = x * x;
+    let p = NUM.iter().rev().fold(0.0, |acc, &c| acc * x2 + c) * x;
+    let q = DEN.iter().rev().fold(0.0, |acc, &c| acc * x2 + c);
+    (p / q).clamp(-1.0, 1.0)
 }
 
 /// Adam hyperparameters (PyTorch's formula, no weight decay).
@@ -235,4 +263,53 @@ impl InplaceOp2 for Polyak {
 /// Reads a tensor's values (any layout) into a host vector.
 pub fn to_host(t: &Tensor) -> candle_core::Result<Vec<f32>> {
     t.flatten_all()?.to_vec1::<f32>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_tanh_is_within_a_few_ulp_of_tanh_everywhere() {
+        // Every 1e-4 on [-12, 12] (both clamps and the tails) against f64's tanh: absolute error
+        // under 5e-7 (8 ulp of values near 1; libm's tanhf: 1), relative error under 5e-7 near 0.
+        let (mut worst_abs, mut worst_rel) = (0.0f64, 0.0f64);
+        for i in -120_000..=120_000 {
+            let x = i as f32 * 1e-4;
+            let exact = (x as f64).tanh();
+            let got = fast_tanh(x) as f64;
+            worst_abs = worst_abs.max((got - exact).abs());
+            if x.abs() < 0.5 && x != 0.0 {
+                worst_rel = worst_rel.max(((got - exact) / exact).abs());
+            }
+            assert!(got.abs() <= 1.0, "tanh({x}) = {got}");
+            assert_eq!(fast_tanh(-x), -fast_tanh(x), "odd at {x}");
+        }
+        assert!(worst_abs < 5e-7, "largest absolute error {worst_abs:e}");
+        assert!(worst_rel < 5e-7, "largest relative error near 0 {worst_rel:e}");
+        assert_eq!(fast_tanh(0.0), 0.0);
+        assert_eq!((fast_tanh(1e30), fast_tanh(f32::NEG_INFINITY)), (1.0, -1.0));
+        assert!(fast_tanh(f32::NAN).is_nan(), "a NaN stays visible to the learner's guard");
+    }
+
+    #[test]
+    fn the_tanh_layer_and_its_gradient_in_place() {
+        let z = Tensor::from_vec(vec![0.5f32, -1.0, 2.0, 0.0, 3.0, -0.25], (2, 3), &candle_core::Device::Cpu)
+            .unwrap();
+        let b = Tensor::from_vec(vec![0.1f32, 0.2, -0.3], (1, 3), &candle_core::Device::Cpu).unwrap();
+        z.inplace_op2(&b, &BiasAct(&Activation::Tanh)).unwrap();
+        let y = to_host(&z).unwrap();
+        let expected = [0.6f64, -0.8, 1.7, 0.1, 3.2, -0.55].map(|v| v.tanh());
+        for (got, want) in y.iter().zip(expected) {
+            assert!((*got as f64 - want).abs() < 1e-6, "{y:?} vs {expected:?}");
+        }
+        let dy = Tensor::from_vec(vec![1.0f32, 2.0, -1.0, 0.5, 1.0, 4.0], (2, 3), &candle_core::Device::Cpu)
+            .unwrap();
+        dy.inplace_op2(&z, &ActGrad(&Activation::Tanh)).unwrap();
+        let got = to_host(&dy).unwrap();
+        for (i, (g, d)) in got.iter().zip([1.0f64, 2.0, -1.0, 0.5, 1.0, 4.0]).enumerate() {
+            let want = d * (1.0 - expected[i] * expected[i]);
+            assert!((*g as f64 - want).abs() < 1e-6, "{i}: {g} vs {want}");
+        }
+    }
 }

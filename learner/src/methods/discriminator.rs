@@ -23,7 +23,7 @@ use candle_core::{Device, Tensor};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::kernels::{to_host, AdamHyper, AdamStep};
+use crate::kernels::{to_host, ActGrad, Activation, AdamHyper, AdamStep, BiasAct};
 
 /// `(dW, db)` of each of the three layers, shaped like the parameters.
 pub type DiscGrads = Vec<(Tensor, Tensor)>;
@@ -57,6 +57,19 @@ pub struct DiscTerms {
 /// A 2-D matmul on the learner's AVX-512 kernel where it applies (candle's matmul elsewhere).
 fn mm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     crate::matmul::matmul(&a.unsqueeze(0)?, &b.unsqueeze(0)?)?.squeeze(0)
+}
+
+/// The sums over rows of `t` (`[N, w]`), as `[1, w]`: a matmul by a row of ones, which candle's
+/// strided reduction over the first dimension is several times slower than.
+fn column_sums(t: &Tensor) -> candle_core::Result<Tensor> {
+    mm(&Tensor::ones((1, t.dim(0)?), candle_core::DType::F32, &Device::Cpu)?, t)
+}
+
+/// `1 - h^2`, the slope `tanh'(z)` at `h = tanh(z)`.
+fn tanh_slope(h: &Tensor) -> candle_core::Result<Tensor> {
+    let s = h.ones_like()?;
+    s.inplace_op2(h, &ActGrad(&Activation::Tanh))?;
+    Ok(s)
 }
 
 /// `log(1 + e^z)` without overflow.
@@ -96,8 +109,11 @@ impl Discriminator {
         let [(w1, b1), (w2, b2), (w3, b3)] = &self.layers[..] else {
             return Err(candle_core::Error::Msg("a discriminator has three layers".into()));
         };
-        let h1 = mm(x, w1)?.broadcast_add(b1)?.tanh()?;
-        let h2 = mm(&h1, w2)?.broadcast_add(b2)?.tanh()?;
+        // Bias and tanh in place on each matmul's fresh output.
+        let h1 = mm(x, w1)?;
+        h1.inplace_op2(b1, &BiasAct(&Activation::Tanh))?;
+        let h2 = mm(&h1, w2)?;
+        h2.inplace_op2(b2, &BiasAct(&Activation::Tanh))?;
         let logit = mm(&h2, w3)?.broadcast_add(b3)?;
         Ok(Pass { x: x.clone(), h1, h2, logit })
     }
@@ -110,15 +126,16 @@ impl Discriminator {
     /// The plain backward pass of `d_logit` (`[N, 1]`, the loss gradient w.r.t. the logits).
     fn backward(&self, p: &Pass, d_logit: &Tensor) -> candle_core::Result<DiscGrads> {
         let (w2, w3) = (&self.layers[1].0, &self.layers[2].0);
-        let ones = |h: &Tensor| h.sqr()?.affine(-1.0, 1.0);
         let dw3 = mm(&p.h2.t()?, d_logit)?;
-        let db3 = d_logit.sum_keepdim(0)?;
-        let dz2 = mm(d_logit, &w3.t()?)?.mul(&ones(&p.h2)?)?;
+        let db3 = column_sums(d_logit)?;
+        let dz2 = mm(d_logit, &w3.t()?)?;
+        dz2.inplace_op2(&p.h2, &ActGrad(&Activation::Tanh))?;
         let dw2 = mm(&p.h1.t()?, &dz2)?;
-        let db2 = dz2.sum_keepdim(0)?;
-        let dz1 = mm(&dz2, &w2.t()?)?.mul(&ones(&p.h1)?)?;
+        let db2 = column_sums(&dz2)?;
+        let dz1 = mm(&dz2, &w2.t()?)?;
+        dz1.inplace_op2(&p.h1, &ActGrad(&Activation::Tanh))?;
         let dw1 = mm(&p.x.t()?, &dz1)?;
-        let db1 = dz1.sum_keepdim(0)?;
+        let db1 = column_sums(&dz1)?;
         Ok(vec![(dw1, db1), (dw2, db2), (dw3, db3)])
     }
 
@@ -155,8 +172,7 @@ impl Discriminator {
     /// `grad_x D` for each row of `x`, `[B, in]`, with the pieces the penalty's gradient reuses.
     fn input_gradient_parts(&self, p: &Pass) -> candle_core::Result<[Tensor; 6]> {
         let (w1, w2, w3) = (&self.layers[0].0, &self.layers[1].0, &self.layers[2].0);
-        let s1 = p.h1.sqr()?.affine(-1.0, 1.0)?;
-        let s2 = p.h2.sqr()?.affine(-1.0, 1.0)?;
+        let (s1, s2) = (tanh_slope(&p.h1)?, tanh_slope(&p.h2)?);
         let d2 = s2.broadcast_mul(&w3.t()?)?;
         let u1 = mm(&d2, &w2.t()?)?;
         let d1 = u1.mul(&s1)?;
@@ -195,10 +211,10 @@ impl Discriminator {
         let y2 = r2.broadcast_mul(&w3.t()?)?.mul(&minus_2hs(&p.h2, &s2)?)?;
         let x1 = r1.mul(&u1)?.mul(&minus_2hs(&p.h1, &s1)?)?.add(&mm(&y2, &w2.t()?)?.mul(&s1)?)?;
         let dw1 = mm(&gamma.t()?, &d1)?.add(&mm(&x.t()?, &x1)?)?;
-        let db1 = x1.sum_keepdim(0)?;
+        let db1 = column_sums(&x1)?;
         let dw2 = mm(&a1.t()?, &d2)?.add(&mm(&p.h1.t()?, &y2)?)?;
-        let db2 = y2.sum_keepdim(0)?;
-        let dw3 = r2.mul(&s2)?.sum_keepdim(0)?.t()?.contiguous()?;
+        let db2 = column_sums(&y2)?;
+        let dw3 = column_sums(&r2.mul(&s2)?)?.t()?.contiguous()?;
         let db3 = Tensor::zeros((1, 1), candle_core::DType::F32, &Device::Cpu)?;
         Ok((penalty, vec![(dw1, db1), (dw2, db2), (dw3, db3)]))
     }

@@ -63,7 +63,7 @@ min_inserts = 1000
     std::fs::write(&config_path, config).unwrap();
     let mut up =
         Process::start(&binary("cemd"), &["up".into(), "--config".into(), config_path.display().to_string()]);
-    let status = up.wait(Duration::from_secs(600));
+    let status = up.wait(Duration::from_secs(900));
     assert!(status.success(), "cemd up --variant {method} failed:\n{}", up.output());
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
@@ -114,9 +114,10 @@ fn bc_imitates_the_expert_far_beyond_random_without_an_env_step() {
     assert_learned("bc-full", &returns, &summary);
 }
 
+/// DAC learns the pendulum later than the others (its discriminator must first tell the expert's
+/// states from the policy's): 20k env steps, where the others need 8k (BENCHMARKS.md).
 #[test]
-#[ignore = "learns too slowly for an 8k-step test: 94 late at 8k (3x random 31.5, below the 3.5x bar; 151 s here), 152 at 18k and 594 at 24k (by hand, BENCHMARKS.md); run with -- --ignored"]
 fn dac_imitates_the_expert_far_beyond_random() {
-    let (returns, summary) = run("dac", 8000, 2000, "");
+    let (returns, summary) = run("dac", 20_000, 2000, "");
     assert_learned("dac", &returns, &summary);
 }

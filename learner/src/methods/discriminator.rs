@@ -24,6 +24,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::kernels::{to_host, ActGrad, Activation, AdamHyper, AdamStep, BiasAct};
+use crate::mlp::ones_row;
 
 /// `(dW, db)` of each of the three layers, shaped like the parameters.
 pub type DiscGrads = Vec<(Tensor, Tensor)>;
@@ -59,10 +60,10 @@ fn mm(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     crate::matmul::matmul(&a.unsqueeze(0)?, &b.unsqueeze(0)?)?.squeeze(0)
 }
 
-/// The sums over rows of `t` (`[N, w]`), as `[1, w]`: a matmul by a row of ones, which candle's
-/// strided reduction over the first dimension is several times slower than.
+/// The sums over rows of `t` (`[N, w]`), as `[1, w]`: a matmul by a row of ones, as the TD3
+/// networks' bias gradients (candle's strided reduction over the first dimension is slower).
 fn column_sums(t: &Tensor) -> candle_core::Result<Tensor> {
-    mm(&Tensor::ones((1, t.dim(0)?), candle_core::DType::F32, &Device::Cpu)?, t)
+    mm(&ones_row(t.dim(0)?)?.squeeze(0)?, t)
 }
 
 /// `1 - h^2`, the slope `tanh'(z)` at `h = tanh(z)`.

@@ -93,10 +93,14 @@ fn assert_learned(method: &str, returns: &[f64], summary: &serde_json::Value) {
     );
 }
 
+/// SQIL gets 12k env steps: at 8k one CI run in six had not yet learned (evaluations 137, 143, 99,
+/// 66; the others ended 620-1000), while at 12k every by-hand run held 1000 over the last three
+/// evaluations (BENCHMARKS.md). Which run is slow depends on timing between the processes, not
+/// only the seed.
 #[test]
 fn sqil_imitates_the_expert_far_beyond_random() {
-    let (returns, summary) = run("sqil", 8000, 2000, "");
-    assert!(summary["env_steps"].as_u64().unwrap() >= 8000, "{summary}");
+    let (returns, summary) = run("sqil", 12_000, 2000, "");
+    assert!(summary["env_steps"].as_u64().unwrap() >= 12_000, "{summary}");
     assert_learned("sqil", &returns, &summary);
 }
 

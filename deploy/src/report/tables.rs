@@ -200,16 +200,13 @@ impl Table {
         &self.cells[t * self.methods.len()..(t + 1) * self.methods.len()]
     }
 
-    /// Decimals for a row: about four significant digits of its largest mean (3 for ratios).
+    /// Decimals for a row (3 for ratios, else [`row_decimals`] of its means).
     fn decimals(&self, t: usize) -> usize {
         if self.metric == Metric::NormalizedReturn {
             return 3;
         }
-        let big = self.row(t).iter().filter_map(|c| c.mean).map(f64::abs).fold(0.0, f64::max);
-        if big == 0.0 {
-            return 3;
-        }
-        (3 - big.log10().floor() as i64).clamp(0, 4) as usize
+        let means: Vec<f64> = self.row(t).iter().filter_map(|c| c.mean).collect();
+        row_decimals(&means)
     }
 
     /// The markdown table of `mean ± std (n)` cells, bold and underlined.
@@ -250,6 +247,19 @@ fn header(columns: &[String]) -> String {
     s.push_str(&"---:|".repeat(columns.len()));
     s.push('\n');
     s
+}
+
+/// One row's decimals: about four significant digits of the median magnitude of its means. The
+/// median, not the largest: one outlier cell (a flipped robot's EMD of 2937 beside 2-12) must not
+/// round the whole row to integers.
+fn row_decimals(means: &[f64]) -> usize {
+    let mut magnitudes: Vec<f64> = means.iter().map(|m| m.abs()).filter(|m| m.is_finite()).collect();
+    magnitudes.sort_by(f64::total_cmp);
+    let Some(&median) = magnitudes.get(magnitudes.len() / 2) else { return 3 };
+    if median == 0.0 {
+        return 3;
+    }
+    (3 - median.log10().floor() as i64).clamp(0, 4) as usize
 }
 
 /// `mean ± std (n)` (std `-` for one seed, `—` for no runs), `**bold**` and `<u>underlined</u>`.
@@ -456,6 +466,18 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9 * b.abs().max(1.0)
+    }
+
+    #[test]
+    fn a_row_keeps_four_significant_digits_of_its_median_cell_despite_an_outlier() {
+        // Halfcheetah's true EMDs with BC's flipped seeds: median 9.47, so 3 decimals (not 0).
+        assert_eq!(row_decimals(&[7.28, 9.64, 6.27, 9.47, 12.4, 2937.0, 9.2]), 3);
+        // Returns of a few thousand with one near 0: integers.
+        assert_eq!(row_decimals(&[2126.0, 1768.0, -7.3, 2347.0, 752.0]), 0);
+        assert_eq!(row_decimals(&[36.6, 16.2, 3.57]), 2);
+        assert_eq!(row_decimals(&[0.0004, 0.0002]), 4);
+        assert_eq!(row_decimals(&[]), 3);
+        assert_eq!(row_decimals(&[0.0, 0.0]), 3);
     }
 
     #[test]

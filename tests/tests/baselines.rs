@@ -119,7 +119,7 @@ fn bc_imitates_the_expert_far_beyond_random_without_an_env_step() {
 }
 
 /// DAC learns the pendulum later than the others (its discriminator must first tell the expert's
-/// states from the policy's): 20k env steps, where the others need 8k (BENCHMARKS.md).
+/// states from the policy's): 20k env steps, where AdRIL needs 8k and SQIL 12k (BENCHMARKS.md).
 #[test]
 fn dac_imitates_the_expert_far_beyond_random() {
     let (returns, summary) = run("dac", 20_000, 2000, "");

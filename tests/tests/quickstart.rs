@@ -71,6 +71,71 @@ fn the_default_quickstart_imitates_the_shipped_expert_from_its_own_demonstration
     assert!((summary["normalized_return"].as_f64().unwrap() - agent / 1000.0).abs() < 1e-12);
 }
 
+/// The robot showcase takes PWIL's settings, not the cart-pole's: what the reward server was
+/// started with, read back from the run's component config; and the expert's return is what a
+/// separate `cemd evaluate` measures for the shipped hopper policy. 3000 env steps stay inside
+/// TD3's 25k random start, so no update is made: this checks the wiring, not the learning.
+#[test]
+fn the_hopper_quickstart_runs_on_pwils_settings_from_the_shipped_hopper_expert() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("quickstart");
+    let args: Vec<String> = [
+        "quickstart",
+        "--env",
+        "hopper",
+        "--imitation-steps",
+        "3000",
+        "--eval-episodes",
+        "2",
+        "--seed",
+        "7",
+        "--port",
+        &free_port().to_string(),
+        "--run-dir",
+        run_dir.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let mut quickstart = Process::start_in(repo_root(), &binary("cemd"), &args);
+    let status = quickstart.wait(Duration::from_secs(600));
+    assert!(status.success(), "cemd quickstart --env hopper failed:\n{}", quickstart.output());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["env"], "hopper", "{summary}");
+    let shipped = repo_root().join("experts/hopper/policy.safetensors");
+    let out = std::process::Command::new(binary("cemd"))
+        .args([
+            "evaluate",
+            "--env",
+            "hopper",
+            "--json",
+            "--episodes",
+            "2",
+            "--seed",
+            &(7u64 ^ 0x5EED).to_string(),
+        ])
+        .arg("--policy")
+        .arg(&shipped)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let evaluated: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["expert_return"], evaluated["mean_return"], "{summary}");
+    // The shipped card: about 2679 over 10 episodes.
+    assert!(summary["expert_return"].as_f64().unwrap() > 2500.0, "{summary}");
+
+    let server: toml::Value = toml::from_str(
+        &std::fs::read_to_string(run_dir.join("cemd4/components/reward-server-0.toml")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(server["expert"]["state_only"].as_bool(), Some(false), "{server}");
+    assert_eq!(server["expert"]["standardize"].as_bool(), Some(true), "{server}");
+    assert_eq!(server["expert"]["min_std"].as_float(), Some(1e-3), "{server}");
+    assert_eq!(server["reward"]["beta"].as_float(), Some(5.0), "{server}");
+    assert_eq!(server["reward"]["alpha"].as_float(), Some(5.0), "{server}");
+}
+
 #[test]
 fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot() {
     let dir = tempfile::tempdir().unwrap();

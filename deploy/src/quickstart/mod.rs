@@ -3,8 +3,11 @@
 //!    demonstrations); with `--train-expert`, a TD3 expert trained on the environment's reward
 //!    (`cemd expert`) from fresh seeds until an attempt masters the task, and 5 deterministic
 //!    episodes of it recorded as demonstrations;
-//! 2. train CEMD-4 from those demonstrations alone, with 2 actors;
+//! 2. train CEMD-4 from those demonstrations alone, with 2 actors, on the task's settings
+//!    ([`preset`]: the cart-poles' own, PWIL's on the robots);
 //! 3. evaluate both on the same episodes and report return, normalized return and true EMD.
+
+pub mod preset;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -23,11 +26,15 @@ use serde::Serialize;
 use crate::config::UpConfig;
 use crate::demos::{load_policy, record};
 use crate::up::up;
+use preset::Preset;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct QuickstartArgs {
     /// Task: `inverted-pendulum` (default: TD3 masters it in a few thousand steps, so the
-    /// whole quickstart fits in minutes on two cores) or `pendulum-swingup` (needs far more steps).
+    /// whole quickstart fits in minutes on two cores), `pendulum-swingup` (needs far more steps),
+    /// or a robot with a shipped expert: `hopper` is the locomotion showcase (125k env steps,
+    /// about 15 minutes on two cores; README), `walker2d`, `halfcheetah` and `ant` need more steps
+    /// than that preset gives them.
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
     /// The expert: a directory with `policy.safetensors` and `demos.npz` (default: the shipped
@@ -52,9 +59,10 @@ pub struct QuickstartArgs {
     /// attempt.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub expert_attempts: u64,
-    /// Env steps of CEMD-4 training (it matched a mastered expert after 18-40k in our runs).
-    #[arg(long, default_value_t = 50_000)]
-    pub imitation_steps: u64,
+    /// Env steps of CEMD-4 training [default: the task's: 50k on the cart-poles (it matched a
+    /// mastered balance after 18-40k in our runs), 125k on the robots].
+    #[arg(long)]
+    pub imitation_steps: Option<u64>,
     /// Demonstration episodes.
     #[arg(long, default_value_t = 5)]
     pub demos: usize,
@@ -68,22 +76,30 @@ pub struct QuickstartArgs {
     /// bounds from step to step), and matching state-action atoms then asks the imitator to
     /// reproduce the chatter rather than where the expert holds the cart and pole; with the same
     /// demonstrations the state-action imitator stalled at a return of 220-340 and the state-only
-    /// one reached 1000 (BENCHMARKS.md, quickstart).
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    pub state_only: bool,
+    /// one reached 1000 (BENCHMARKS.md, quickstart). [default: true on the cart-poles, false
+    /// (PWIL's state-action atoms) on the robots]
+    #[arg(long, action = clap::ArgAction::Set)]
+    pub state_only: Option<bool>,
     /// Standardise EMD atoms by the demonstrations' spread (PWIL's default). Off here: the cart-pole's
     /// observations are all of order 1 in natural units, and a mastered balance keeps cos(th)
     /// within 1e-3 of 1, so dividing by that spread puts every state the agent visits early far
-    /// from every expert atom and the EMD reward is zero almost everywhere. Turn it on for the
-    /// locomotion tasks.
-    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
-    pub standardize: bool,
+    /// from every expert atom and the EMD reward is zero almost everywhere. [default: false on
+    /// the cart-poles, true on the robots]
+    #[arg(long, action = clap::ArgAction::Set)]
+    pub standardize: Option<bool>,
+    /// With standardisation, a dimension whose expert std is at most this keeps its raw units:
+    /// the dimensions a planar robot holds at zero up to rapier's rounding (std 3e-6 to 1.4e-5)
+    /// would otherwise read a flipped body as millions of standard deviations (RESULTS.md).
+    /// [default: 1e-3 on the robots, 0 on the cart-poles]
+    #[arg(long)]
+    pub min_std: Option<f64>,
     /// Sharpness of the EMD reward `alpha exp(-beta T/sqrt(D) c)`. PWIL's 5 is set for
     /// standardised atoms (unit spread per dimension); a mastered balance spreads 0.01-0.1 in raw
     /// units, where 5 leaves the reward nearly flat. On the same demonstrations 20 held 1000 from
     /// 8k env steps on, 5 reached 1000 once at 20k and fell back to 260-420 (BENCHMARKS.md).
-    #[arg(long, default_value_t = 20.0)]
-    pub beta: f64,
+    /// [default: 20 on the cart-poles, PWIL's 5 on the robots' standardised atoms]
+    #[arg(long)]
+    pub beta: Option<f64>,
     /// Episodes of the final evaluation.
     #[arg(long, default_value_t = 10)]
     pub eval_episodes: usize,
@@ -128,19 +144,35 @@ fn phase_config(args: &QuickstartArgs, phase: &str) -> UpConfig {
     }
 }
 
+impl QuickstartArgs {
+    /// The task's preset with every flag given on top.
+    pub fn imitation(&self) -> Preset {
+        let preset = Preset::for_task(&self.env);
+        Preset {
+            imitation_steps: self.imitation_steps.unwrap_or(preset.imitation_steps),
+            state_only: self.state_only.unwrap_or(preset.state_only),
+            standardize: self.standardize.unwrap_or(preset.standardize),
+            min_std: self.min_std.unwrap_or(preset.min_std),
+            beta: self.beta.unwrap_or(preset.beta),
+        }
+    }
+}
+
 pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<QuickstartSummary> {
     let started = std::time::Instant::now();
     let mut env = cemd_actor::envs::make(&args.env)?;
     let spec = env.spec().clone();
     let demos_path = args.run_dir.join("demos.npz");
+    let imitation = args.imitation();
     let agent_cfg = UpConfig {
         actors: args.actors,
-        total_env_steps: args.imitation_steps,
+        total_env_steps: imitation.imitation_steps,
         demos: Some(demos_path.clone()),
-        reward: RewardConfig { beta: args.beta, ..Default::default() },
+        reward: RewardConfig { beta: imitation.beta, ..Default::default() },
         expert: ExpertConfig {
-            standardize: args.standardize,
-            state_only: args.state_only,
+            standardize: imitation.standardize,
+            state_only: imitation.state_only,
+            min_std: imitation.min_std,
             ..Default::default()
         },
         learner: LearnerConfig {
@@ -171,7 +203,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let (phase, phases) = if args.train_expert { (3, 4) } else { (2, 3) };
     eprintln!(
         "[{phase}/{phases}] training CEMD-4 from the demonstrations with {} actors ({} env steps)",
-        args.actors, args.imitation_steps
+        args.actors, imitation.imitation_steps
     );
     let agent_run = up(&agent_cfg, stop, true)?;
 
@@ -350,4 +382,41 @@ pub fn table(s: &QuickstartSummary) -> String {
         "| {:<17} | {:>10} |\n|{:-<19}|{:-<12}|\n| expert return     | {:>10.2} |\n| agent return      | {:>10.2} |\n| normalized return | {:>10.3} |\n| true EMD (agent)  | {:>10.4} |\n| true EMD (expert) | {:>10.4} |\n",
         "quickstart", s.env, "", "", s.expert_return, s.agent_return, s.normalized_return, s.emd_exact, s.expert_emd_exact
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: QuickstartArgs,
+    }
+
+    fn imitation(flags: &[&str]) -> Preset {
+        Cli::try_parse_from(std::iter::once("quickstart").chain(flags.iter().copied()))
+            .unwrap()
+            .args
+            .imitation()
+    }
+
+    #[test]
+    fn each_flag_overrides_its_field_of_the_tasks_preset_and_only_that() {
+        assert_eq!(imitation(&[]), Preset::for_task("inverted-pendulum"));
+        assert_eq!(imitation(&["--env", "hopper"]), Preset::for_task("hopper"));
+        let hopper = Preset::for_task("hopper");
+        assert_eq!(
+            imitation(&["--env", "hopper", "--beta", "7", "--imitation-steps", "3000"]),
+            Preset { beta: 7.0, imitation_steps: 3000, ..hopper }
+        );
+        assert_eq!(
+            imitation(&["--env", "hopper", "--standardize", "false", "--min-std", "0"]),
+            Preset { standardize: false, min_std: 0.0, ..hopper }
+        );
+        let pendulum = Preset::for_task("inverted-pendulum");
+        assert_eq!(imitation(&["--state-only", "false"]), Preset { state_only: false, ..pendulum });
+    }
 }

@@ -32,9 +32,9 @@ use preset::Preset;
 pub struct QuickstartArgs {
     /// Task: `inverted-pendulum` (default: TD3 masters it in a few thousand steps, so the
     /// whole quickstart fits in minutes on two cores), `pendulum-swingup` (needs far more steps),
-    /// or a robot with a shipped expert: `hopper` is the locomotion showcase (125k env steps,
-    /// about 15 minutes on two cores; README), `walker2d`, `halfcheetah` and `ant` need more steps
-    /// than that preset gives them.
+    /// or a robot with a shipped expert: `hopper` is the locomotion showcase (125k env steps:
+    /// 0.59-0.94 of the expert in our runs, 13-31 minutes on two cores; README), `walker2d`,
+    /// `halfcheetah` and `ant` need more steps than that preset gives them (RESULTS.md).
     #[arg(long, default_value = "inverted-pendulum")]
     pub env: String,
     /// The expert: a directory with `policy.safetensors` and `demos.npz` (default: the shipped

@@ -77,6 +77,7 @@ fn bad_inputs_are_refused_before_anything_starts() {
     .unwrap();
     refused("up", &["--config", imitator_stopped_by_return.to_str().unwrap()], "stop_at_return");
     refused("quickstart", &["--beta=-1"], "beta");
+    refused("quickstart", &["--min-std=-1"], "min-std");
     refused("quickstart", &["--expert-attempts", "0"], "expert-attempts");
 
     let policy = dir.path().join("policy.safetensors");

@@ -164,6 +164,11 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let spec = env.spec().clone();
     let demos_path = args.run_dir.join("demos.npz");
     let imitation = args.imitation();
+    anyhow::ensure!(
+        imitation.min_std.is_finite() && imitation.min_std >= 0.0,
+        "--min-std must be finite and at least 0, got {}",
+        imitation.min_std
+    );
     let agent_cfg = UpConfig {
         actors: args.actors,
         total_env_steps: imitation.imitation_steps,

@@ -44,6 +44,22 @@ impl Default for ExpertConfig {
     }
 }
 
+impl ExpertConfig {
+    /// The settings that do not depend on the demonstrations (`demos_count` does; `build` checks it).
+    pub fn check(&self) -> Result<(), RewardError> {
+        if self.subsample == 0 {
+            return Err(RewardError::Config("subsample must be at least 1".into()));
+        }
+        if !(self.min_std.is_finite() && self.min_std >= 0.0) {
+            return Err(RewardError::Config(format!(
+                "min_std {} must be finite and at least 0",
+                self.min_std
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// The pooled expert atoms, in standardised space, with the transform that agent atoms go through.
 #[derive(Debug, Clone)]
 pub struct ExpertSet {
@@ -84,15 +100,7 @@ impl ExpertSet {
         config: &ExpertConfig,
         seed: u64,
     ) -> Result<Self, RewardError> {
-        if config.subsample == 0 {
-            return Err(RewardError::Config("subsample must be at least 1".into()));
-        }
-        if !(config.min_std.is_finite() && config.min_std >= 0.0) {
-            return Err(RewardError::Config(format!(
-                "min_std {} must be finite and at least 0",
-                config.min_std
-            )));
-        }
+        config.check()?;
         let available = demos.num_episodes();
         let count = config.demos_count.unwrap_or(available);
         if count == 0 || count > available {

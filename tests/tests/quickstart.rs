@@ -12,11 +12,26 @@ fn repo_root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap()
 }
 
-/// `cemd evaluate` of `policy` on the quickstart's evaluation episodes (seed `seed ^ 0x5EED`), in
-/// a process of its own: the mean return the summary must report.
-fn evaluated_return(policy: &Path, episodes: usize, seed: u64) -> f64 {
+/// `cemd quickstart` with `flags`, its own port and `run_dir`, from the repository root as the
+/// README runs it (the shipped experts are found there); its `summary.json` and printed output.
+fn run_quickstart(run_dir: &Path, flags: &[&str]) -> (serde_json::Value, String) {
+    let port = free_port().to_string();
+    let mut args = vec!["quickstart", "--port", &port, "--run-dir", run_dir.to_str().unwrap()];
+    args.extend_from_slice(flags);
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    let mut quickstart = Process::start_in(repo_root(), &binary("cemd"), &args);
+    let status = quickstart.wait(Duration::from_secs(600));
+    assert!(status.success(), "cemd {args:?} failed:\n{}", quickstart.output());
+    let summary =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    (summary, quickstart.output())
+}
+
+/// `cemd evaluate` of `policy` on `env` on the quickstart's evaluation episodes (seed
+/// `seed ^ 0x5EED`), in a process of its own: the mean return the summary must report.
+fn evaluated_return(env: &str, policy: &Path, episodes: usize, seed: u64) -> f64 {
     let out = std::process::Command::new(binary("cemd"))
-        .args(["evaluate", "--env", "inverted-pendulum", "--json", "--policy"])
+        .args(["evaluate", "--env", env, "--json", "--policy"])
         .arg(policy)
         .args(["--episodes", &episodes.to_string(), "--seed", &(seed ^ 0x5EED).to_string()])
         .output()
@@ -30,28 +45,8 @@ fn evaluated_return(policy: &Path, episodes: usize, seed: u64) -> f64 {
 fn the_default_quickstart_imitates_the_shipped_expert_from_its_own_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("quickstart");
-    // From the repository root, as the README runs it: the shipped experts are found there.
-    let mut quickstart = Process::start_in(
-        repo_root(),
-        &binary("cemd"),
-        &[
-            "quickstart".to_string(),
-            "--imitation-steps".into(),
-            "2000".into(),
-            "--eval-episodes".into(),
-            "3".into(),
-            "--seed".into(),
-            "5".into(),
-            "--port".into(),
-            free_port().to_string(),
-            "--run-dir".into(),
-            run_dir.to_str().unwrap().into(),
-        ],
-    );
-    let status = quickstart.wait(Duration::from_secs(600));
-    assert!(status.success(), "cemd quickstart failed:\n{}", quickstart.output());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    let (summary, _) =
+        run_quickstart(&run_dir, &["--imitation-steps", "2000", "--eval-episodes", "3", "--seed", "5"]);
     assert_eq!(summary["expert_attempts"], 0, "{summary}");
     assert!(run_dir.join("expert-1").symlink_metadata().is_err(), "an expert was trained");
     let shipped = repo_root().join("experts/inverted-pendulum");
@@ -67,7 +62,11 @@ fn the_default_quickstart_imitates_the_shipped_expert_from_its_own_demonstration
     assert!(card.to_string().contains("1000"), "{card}");
     assert_eq!(expert, 1000.0, "{summary}");
     let agent = summary["agent_return"].as_f64().unwrap();
-    assert_eq!(agent, evaluated_return(&run_dir.join("cemd4/policy.safetensors"), 3, 5), "{summary}");
+    assert_eq!(
+        agent,
+        evaluated_return("inverted-pendulum", &run_dir.join("cemd4/policy.safetensors"), 3, 5),
+        "{summary}"
+    );
     assert!((summary["normalized_return"].as_f64().unwrap() - agent / 1000.0).abs() < 1e-12);
 }
 
@@ -79,49 +78,17 @@ fn the_default_quickstart_imitates_the_shipped_expert_from_its_own_demonstration
 fn the_hopper_quickstart_runs_on_pwils_settings_from_the_shipped_hopper_expert() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("quickstart");
-    let args: Vec<String> = [
-        "quickstart",
-        "--env",
-        "hopper",
-        "--imitation-steps",
-        "3000",
-        "--eval-episodes",
-        "2",
-        "--seed",
-        "7",
-        "--port",
-        &free_port().to_string(),
-        "--run-dir",
-        run_dir.to_str().unwrap(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let mut quickstart = Process::start_in(repo_root(), &binary("cemd"), &args);
-    let status = quickstart.wait(Duration::from_secs(600));
-    assert!(status.success(), "cemd quickstart --env hopper failed:\n{}", quickstart.output());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    let (summary, _) = run_quickstart(
+        &run_dir,
+        &["--env", "hopper", "--imitation-steps", "3000", "--eval-episodes", "2", "--seed", "7"],
+    );
     assert_eq!(summary["env"], "hopper", "{summary}");
     let shipped = repo_root().join("experts/hopper/policy.safetensors");
-    let out = std::process::Command::new(binary("cemd"))
-        .args([
-            "evaluate",
-            "--env",
-            "hopper",
-            "--json",
-            "--episodes",
-            "2",
-            "--seed",
-            &(7u64 ^ 0x5EED).to_string(),
-        ])
-        .arg("--policy")
-        .arg(&shipped)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let evaluated: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(summary["expert_return"], evaluated["mean_return"], "{summary}");
+    assert_eq!(
+        summary["expert_return"].as_f64().unwrap(),
+        evaluated_return("hopper", &shipped, 2, 7),
+        "{summary}"
+    );
     // The shipped card: about 2679 over 10 episodes.
     assert!(summary["expert_return"].as_f64().unwrap() > 2500.0, "{summary}");
 
@@ -140,40 +107,30 @@ fn the_hopper_quickstart_runs_on_pwils_settings_from_the_shipped_hopper_expert()
 fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("quickstart");
-    let args: Vec<String> = [
-        "quickstart",
-        "--train-expert",
-        "--expert-steps",
-        "1500",
-        "--expert-attempts",
-        "2",
-        "--imitation-steps",
-        "2000",
-        "--eval-episodes",
-        "2",
-        "--seed",
-        "3",
-        "--port",
-        &free_port().to_string(),
-        "--run-dir",
-        run_dir.to_str().unwrap(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let mut quickstart = Process::start(&binary("cemd"), &args);
-    let status = quickstart.wait(Duration::from_secs(600));
-    assert!(status.success(), "cemd quickstart failed:\n{}", quickstart.output());
-
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap()).unwrap();
+    let (summary, output) = run_quickstart(
+        &run_dir,
+        &[
+            "--train-expert",
+            "--expert-steps",
+            "1500",
+            "--expert-attempts",
+            "2",
+            "--imitation-steps",
+            "2000",
+            "--eval-episodes",
+            "2",
+            "--seed",
+            "3",
+        ],
+    );
     for key in ["expert_return", "agent_return", "normalized_return", "emd_exact"] {
         assert!(summary[key].as_f64().is_some_and(f64::is_finite), "{key} missing or not finite: {summary}");
     }
     assert_eq!(summary["expert_attempts"], 2, "{summary}");
     // Both returns as a separate `cemd evaluate` process measures them on the same episodes.
-    let expert = evaluated_return(Path::new(summary["expert_policy"].as_str().unwrap()), 2, 3);
-    let agent = evaluated_return(&run_dir.join("cemd4/policy.safetensors"), 2, 3);
+    let expert =
+        evaluated_return("inverted-pendulum", Path::new(summary["expert_policy"].as_str().unwrap()), 2, 3);
+    let agent = evaluated_return("inverted-pendulum", &run_dir.join("cemd4/policy.safetensors"), 2, 3);
     assert_eq!(summary["expert_return"].as_f64().unwrap(), expert, "{summary}");
     assert_eq!(summary["agent_return"].as_f64().unwrap(), agent, "{summary}");
     assert!((summary["normalized_return"].as_f64().unwrap() - agent / expert).abs() < 1e-9, "{summary}");
@@ -183,5 +140,5 @@ fn a_short_quickstart_makes_every_expert_attempt_and_writes_its_summary_and_plot
     for file in ["demos.npz", "quickstart.png", "quickstart.svg", "cemd4/policy.safetensors"] {
         assert!(run_dir.join(file).exists(), "{file} missing");
     }
-    assert!(quickstart.output().contains("normalized return"), "no table printed:\n{}", quickstart.output());
+    assert!(output.contains("normalized return"), "no table printed:\n{output}");
 }

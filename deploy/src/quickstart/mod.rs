@@ -164,11 +164,6 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     let spec = env.spec().clone();
     let demos_path = args.run_dir.join("demos.npz");
     let imitation = args.imitation();
-    anyhow::ensure!(
-        imitation.min_std.is_finite() && imitation.min_std >= 0.0,
-        "--min-std must be finite and at least 0, got {}",
-        imitation.min_std
-    );
     let agent_cfg = UpConfig {
         actors: args.actors,
         total_env_steps: imitation.imitation_steps,
@@ -190,6 +185,7 @@ pub fn quickstart(args: &QuickstartArgs, stop: &AtomicBool) -> anyhow::Result<Qu
     // The imitation's settings are refused now rather than after minutes of expert training.
     let agent_learner = agent_cfg.learner_config(spec.horizon);
     agent_learner.check()?;
+    agent_cfg.expert.check().context("the EMD atoms' settings (--min-std)")?;
     std::fs::create_dir_all(&args.run_dir).with_context(|| format!("creating {}", args.run_dir.display()))?;
 
     let expert = if args.train_expert {

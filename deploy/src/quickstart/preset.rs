@@ -28,7 +28,7 @@ impl Preset {
         } else {
             // PWIL's state-action atoms, standardised, alpha and beta 5. 125k env steps (25k of
             // them TD3's random start) is where the hopper's CEMD-4 runs of the paper-lite grid
-            // stood at 0.59-0.91 of the expert, about 15 minutes on two cores. The dimensions a
+            // stood at 0.59-0.91 of the expert, 12.5-18 minutes into runs two at a time. The dimensions a
             // planar robot holds at zero up to rapier's rounding stay unstandardised (min_std).
             Self {
                 imitation_steps: 125_000,

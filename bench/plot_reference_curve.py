@@ -3,12 +3,12 @@ against the reference TD3 on PyBullet's original (the log of `pybullet_td3.py`),
 
     python3 bench/plot_reference_curve.py --task humanoid \
         --ours experts/humanoid/attempt-400k/metrics.csv \
-        --pybullet experts/humanoid/attempt-400k/pybullet_td3.log \
-        --csv experts/humanoid/attempt-400k/pybullet_td3.csv \
+        --pybullet experts/humanoid/attempt-400k/pybullet_td3.csv \
         --out experts/humanoid/attempt-400k/vs_pybullet.png --random-ours -55 --random-pybullet -31
 
-Setup: pip install matplotlib. `--csv` also writes the PyBullet curve as `env_steps,eval_return`,
-which `--pybullet` reads back in place of the log.
+Setup: pip install matplotlib. `--pybullet` takes the script's log (`python3 bench/pybullet_td3.py
+... > LOG`) or the `env_steps,eval_return` CSV that `--csv CSV` writes from such a log (the
+committed curves are those CSVs; the random levels are BENCHMARKS.md's "reward terms").
 """
 import argparse
 import csv

@@ -13,6 +13,7 @@ committed curves are those CSVs; the random levels are BENCHMARKS.md's "reward t
 import argparse
 import csv
 import re
+import sys
 
 import matplotlib
 
@@ -23,20 +24,19 @@ from matplotlib.ticker import FuncFormatter  # noqa: E402
 LOG_LINE = re.compile(r"^steps (\d+) eval return (-?[\d.]+)")
 
 
-def ours(path):
-    """(env steps, evaluation return) of every evaluation in a cemd metrics.csv."""
+def csv_curve(path):
+    """(env steps, evaluation return) of the rows with an evaluation in a CSV with `env_steps` and
+    `eval_return` columns: a cemd metrics.csv, or the CSV that `--csv` writes."""
     with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if r["eval_return"]]
+        rows = [r for r in csv.DictReader(f) if r.get("eval_return")]
     return [int(r["env_steps"]) for r in rows], [float(r["eval_return"]) for r in rows]
 
 
 def pybullet(path):
-    """(env steps, evaluation return) of every `steps N eval return R` line of the script's log,
-    or of the `env_steps,eval_return` CSV that `--csv` writes."""
+    """The PyBullet curve: `csv_curve` of a CSV, else every `steps N eval return R` line of the
+    script's log."""
     if path.endswith(".csv"):
-        with open(path) as f:
-            rows = list(csv.DictReader(f))
-        return [int(r["env_steps"]) for r in rows], [float(r["eval_return"]) for r in rows]
+        return csv_curve(path)
     steps, returns = [], []
     with open(path) as f:
         for line in f:
@@ -45,6 +45,12 @@ def pybullet(path):
                 steps.append(int(m[1]))
                 returns.append(float(m[2]))
     return steps, returns
+
+
+def nonempty(curve, path):
+    if not curve[0]:
+        sys.exit(f"{path}: no evaluations found (want env_steps and eval_return columns, or the log's 'steps N eval return R' lines)")
+    return curve
 
 
 def steps_label(x, _pos):
@@ -57,14 +63,16 @@ p.add_argument("--ours", required=True)
 p.add_argument("--pybullet", required=True)
 p.add_argument("--csv")
 p.add_argument("--out", required=True)
+p.add_argument("--seed", type=int, default=0, help="the seed both runs used (for the title)")
+p.add_argument("--start", type=int, default=25000, help="the uniform-random start steps both runs used")
 p.add_argument("--our-episodes", type=int, default=10)
 p.add_argument("--pybullet-episodes", type=int, default=5)
 p.add_argument("--random-ours", type=float, help="uniform random actions' mean return on the rebuild")
 p.add_argument("--random-pybullet", type=float, help="the same on PyBullet")
 args = p.parse_args()
 
-xs, ys = ours(args.ours)
-px, py = pybullet(args.pybullet)
+xs, ys = nonempty(csv_curve(args.ours), args.ours)
+px, py = nonempty(pybullet(args.pybullet), args.pybullet)
 if args.csv:
     with open(args.csv, "w", newline="") as f:
         w = csv.writer(f)
@@ -78,10 +86,10 @@ for level, color, engine in ((args.random_ours, "tab:blue", "rebuild"), (args.ra
     if level is not None:
         ax.axhline(level, color=color, linestyle=":", linewidth=1, label=f"uniform random actions, {engine} ({level:g})")
 ax.xaxis.set_major_formatter(FuncFormatter(steps_label))
-ax.set_xlim(0, max(xs[-1] if xs else 0, px[-1] if px else 0))
-ax.set_xlabel("env steps (the first 25k uniform random)")
+ax.set_xlim(0, max(xs[-1], px[-1]))
+ax.set_xlabel(f"env steps (the first {steps_label(args.start, None)} uniform random)")
 ax.set_ylabel("evaluation return (deterministic policy)")
-ax.set_title(f"{args.task}: TD3 on the environment's reward, seed 0")
+ax.set_title(f"{args.task}: TD3 on the environment's reward, seed {args.seed}")
 ax.grid(alpha=0.3)
 ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize="small", frameon=False)
 fig.tight_layout()

@@ -9,6 +9,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::stats::mean;
+use super::tables::CEMD_VARIANTS;
 use super::{ReportError, Results};
 
 /// A written figure: `<stem>.png` and `<stem>.svg` in the output directory.
@@ -88,11 +89,12 @@ pub fn method_color(method: &str, methods: &[String]) -> RGBColor {
         RGBColor(148, 103, 189),
         RGBColor(140, 86, 75),
         RGBColor(227, 119, 194),
-        RGBColor(127, 127, 127),
-        RGBColor(188, 189, 34),
         RGBColor(23, 190, 207),
-        RGBColor(0, 0, 0),
+        RGBColor(188, 189, 34),
         RGBColor(255, 187, 120),
+        // Grey and black last: the expert's dashed line is dark grey.
+        RGBColor(127, 127, 127),
+        RGBColor(0, 0, 0),
     ];
     match method {
         "cemd1" => RGBColor(214, 39, 40),
@@ -100,25 +102,18 @@ pub fn method_color(method: &str, methods: &[String]) -> RGBColor {
         "cemd3" => RGBColor(44, 160, 44),
         "cemd4" => RGBColor(31, 119, 180),
         other => {
-            let i = methods
-                .iter()
-                .filter(|m| !super::tables::CEMD_VARIANTS.contains(&m.as_str()))
-                .position(|m| m == other);
+            let i = methods.iter().filter(|m| !CEMD_VARIANTS.contains(&m.as_str())).position(|m| m == other);
             OTHERS[i.unwrap_or(0) % OTHERS.len()]
         }
     }
 }
 
+#[derive(Clone)]
 struct Line {
+    method: String,
     label: String,
     color: RGBColor,
     agg: Aggregate,
-}
-
-#[derive(Clone, Copy)]
-enum Corner {
-    UpperRight,
-    LowerRight,
 }
 
 struct Panel {
@@ -127,20 +122,64 @@ struct Panel {
     lines: Vec<Line>,
     /// A dashed horizontal reference line.
     reference: Option<(String, f64)>,
-    legend: Corner,
+    /// The y range, where panels side by side share one; `None`: fitted to this panel's data.
+    y_range: Option<(f64, f64)>,
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    let x_max = panel.lines.iter().flat_map(|l| l.agg.xs.iter().copied()).fold(1.0, f64::max);
-    let ys = panel.lines.iter().flat_map(|l| l.agg.lo.iter().chain(&l.agg.hi).copied());
-    let (lo, hi) = ys
-        .chain(panel.reference.as_ref().map(|r| r.1))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
+/// The y range that holds every band and the reference line, padded by 6%.
+fn fitted_y_range(lines: &[Line], reference: Option<f64>) -> (f64, f64) {
+    let ys = lines.iter().flat_map(|l| l.agg.lo.iter().chain(&l.agg.hi).copied());
+    let (lo, hi) =
+        ys.chain(reference).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
     let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
     let pad = ((hi - lo) * 0.06).max(1e-6 * hi.abs().max(1.0));
-    let (y0, y1) = (lo - pad, hi + pad);
-    let mut chart = ChartBuilder::on(area)
+    (lo - pad, hi + pad)
+}
+
+/// Width of the legend column right of each chart (a legend inside the axes hid the curves' ends,
+/// where the runs are compared): the longest label of any panel at about 8.5 px per character of
+/// the 16 px font, after the 34 px key.
+fn legend_width(panels: &[Panel]) -> u32 {
+    let labels = panels
+        .iter()
+        .flat_map(|p| p.lines.iter().map(|l| &l.label).chain(p.reference.as_ref().map(|r| &r.0)));
+    let chars = labels.map(|l| l.chars().count()).max().unwrap_or(0) as u32;
+    (34 + chars * 17 / 2 + 16).clamp(120, 360)
+}
+
+/// The legend, one entry per line and the reference, top-aligned beside the chart's axes.
+fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let font = ("sans-serif", 16).into_font();
+    let (x, mut y) = (6, 60);
+    for l in &panel.lines {
+        area.draw(&Rectangle::new([(x, y - 7), (x + 26, y + 7)], l.color.mix(0.18).filled())).map_err(err)?;
+        area.draw(&PathElement::new(vec![(x, y), (x + 26, y)], l.color.stroke_width(3))).map_err(err)?;
+        area.draw(&Text::new(l.label.clone(), (x + 34, y - 9), font.clone())).map_err(err)?;
+        y += 26;
+    }
+    if let Some((label, _)) = &panel.reference {
+        let style = BLACK.mix(0.75).stroke_width(2);
+        for dash in [(x, x + 10), (x + 16, x + 26)] {
+            area.draw(&PathElement::new(vec![(dash.0, y), (dash.1, y)], style)).map_err(err)?;
+        }
+        area.draw(&Text::new(label.clone(), (x + 34, y - 9), font.clone())).map_err(err)?;
+    }
+    Ok(())
+}
+
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel,
+    legend_width: u32,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let x_max = panel.lines.iter().flat_map(|l| l.agg.xs.iter().copied()).fold(1.0, f64::max);
+    let (y0, y1) =
+        panel.y_range.unwrap_or_else(|| fitted_y_range(&panel.lines, panel.reference.as_ref().map(|r| r.1)));
+    let (area, legend) = area.split_horizontally(area.dim_in_pixel().0.saturating_sub(legend_width));
+    draw_legend(&legend, panel)?;
+    let mut chart = ChartBuilder::on(&area)
         .caption(&panel.title, ("sans-serif", 21))
         .margin(14)
         .x_label_area_size(52)
@@ -176,39 +215,18 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) 
     for l in &panel.lines {
         let color = l.color;
         let points: Vec<(f64, f64)> = l.agg.xs.iter().copied().zip(l.agg.mean.iter().copied()).collect();
-        let series = if points.len() == 1 {
-            chart.draw_series(points.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(err)?
+        if points.len() == 1 {
+            chart.draw_series(points.iter().map(|&p| Circle::new(p, 4, color.filled()))).map_err(err)?;
         } else {
-            chart.draw_series(LineSeries::new(points, color.stroke_width(3))).map_err(err)?
-        };
-        series.label(l.label.clone()).legend(move |(x, y)| {
-            EmptyElement::at((x, y))
-                + Rectangle::new([(0, -7), (26, 7)], color.mix(0.18).filled())
-                + PathElement::new(vec![(0, 0), (26, 0)], color.stroke_width(3))
-        });
+            chart.draw_series(LineSeries::new(points, color.stroke_width(3))).map_err(err)?;
+        }
     }
-    if let Some((label, level)) = &panel.reference {
+    if let Some((_, level)) = &panel.reference {
         let style = BLACK.mix(0.75).stroke_width(2);
         chart
             .draw_series(DashedLineSeries::new(vec![(0.0, *level), (x_max * 1.02, *level)], 10, 6, style))
-            .map_err(err)?
-            .label(label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 26, y)], style));
+            .map_err(err)?;
     }
-    let position = match panel.legend {
-        Corner::UpperRight => SeriesLabelPosition::UpperRight,
-        Corner::LowerRight => SeriesLabelPosition::LowerRight,
-    };
-    chart
-        .configure_series_labels()
-        .position(position)
-        .margin(12)
-        .legend_area_size(34)
-        .label_font(("sans-serif", 16))
-        .background_style(WHITE.mix(0.88))
-        .border_style(BLACK.mix(0.5))
-        .draw()
-        .map_err(err)?;
     Ok(())
 }
 
@@ -222,8 +240,9 @@ fn draw_all<DB: DrawingBackend>(
     let root = root.titled(title, ("sans-serif", 24)).map_err(|e| e.to_string())?;
     let rows = panels.len().div_ceil(cols);
     let areas = root.split_evenly((rows, cols));
+    let legend_width = legend_width(panels);
     for (area, panel) in areas.iter().zip(panels) {
-        draw_panel(area, panel)?;
+        draw_panel(area, panel, legend_width)?;
     }
     root.present().map_err(|e| e.to_string())
 }
@@ -239,8 +258,9 @@ fn write_figure(
     register_font();
     let cols = cols.min(panels.len()).max(1);
     let rows = panels.len().div_ceil(cols) as u32;
-    // A lone panel gets more room (its legend lists every method).
+    // A lone panel gets more room.
     let (w, h) = if panels.len() == 1 { (960, 600) } else { (760, 500) };
+    let w = w + legend_width(panels);
     let size = (cols as u32 * w, rows * h + 40);
     let png = out.join(format!("{stem}.png"));
     let fail = |path: &Path| {
@@ -272,7 +292,8 @@ fn cell_curve(results: &Results, task: &str, method: &str, column: &str) -> Opti
 fn line(results: &Results, methods: &[String], task: &str, method: &str, column: &str) -> Option<Line> {
     let agg = cell_curve(results, task, method, column).filter(|a| a.xs.len() >= 2)?;
     let seeds = if agg.seeds == 1 { "1 seed".to_string() } else { format!("{} seeds", agg.seeds) };
-    Some(Line { label: format!("{method} ({seeds})"), color: method_color(method, methods), agg })
+    let label = format!("{method} ({seeds})");
+    Some(Line { method: method.to_string(), label, color: method_color(method, methods), agg })
 }
 
 /// The mean `expert_return` of a task's finished runs, whatever its sign (a reference line).
@@ -280,6 +301,38 @@ fn expert_line(results: &Results, task: &str) -> Option<(String, f64)> {
     let xs: Vec<f64> =
         results.finished().filter(|(_, s)| s.task == task).filter_map(|(_, s)| s.expert_return).collect();
     mean(&xs).filter(|v| v.is_finite()).map(|v| ("expert (demonstrations)".to_string(), v))
+}
+
+/// A task's learning-curve panels: the CEMD variants, and beside them (where any baseline has a
+/// curve) CEMD-4 against the baselines, on one y range (a single panel held 7+ methods and hid
+/// each one's end). Empty where no method has a curve.
+fn curve_panels(results: &Results, methods: &[String], task: &str) -> Vec<Panel> {
+    let lines: Vec<Line> =
+        methods.iter().filter_map(|m| line(results, methods, task, m, "eval_return")).collect();
+    if lines.is_empty() {
+        return Vec::new();
+    }
+    let reference = expert_line(results, task);
+    let y_range = Some(fitted_y_range(&lines, reference.as_ref().map(|r| r.1)));
+    let (variants, baselines): (Vec<Line>, Vec<Line>) =
+        lines.into_iter().partition(|l| CEMD_VARIANTS.contains(&l.method.as_str()));
+    let panel = |title: String, lines: Vec<Line>| Panel {
+        title,
+        y_desc: "return".into(),
+        lines,
+        reference: reference.clone(),
+        y_range,
+    };
+    if baselines.is_empty() {
+        return vec![panel(format!("{task}: evaluation return"), variants)];
+    }
+    let cemd4: Vec<Line> = variants.iter().filter(|l| l.method == "cemd4").cloned().collect();
+    let mut panels = Vec::new();
+    if !variants.is_empty() {
+        panels.push(panel(format!("{task}: the CEMD variants"), variants));
+    }
+    panels.push(panel(format!("{task}: CEMD-4 and the baselines"), [cemd4, baselines].concat()));
+    panels
 }
 
 const BAND: &str = "mean over seeds, band = min-max over seeds";
@@ -290,27 +343,20 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
     let methods = results.methods();
     let mut figures = Vec::new();
 
-    // Learning curves: every method, one file per task.
+    // Learning curves, one file per task.
     for task in &tasks {
-        let lines: Vec<Line> =
-            methods.iter().filter_map(|m| line(results, &methods, task, m, "eval_return")).collect();
-        if lines.is_empty() {
+        let panels = curve_panels(results, &methods, task);
+        if panels.is_empty() {
             continue;
         }
-        let panel = Panel {
-            title: format!("{task}: evaluation return"),
-            y_desc: "return".into(),
-            lines,
-            reference: expert_line(results, task),
-            legend: Corner::LowerRight,
-        };
         let stem = format!("curves_{}", slug(task));
-        write_figure(out, &stem, &format!("Learning curves on {task}; {BAND}"), &[panel], 1)?;
+        write_figure(out, &stem, &format!("Learning curves on {task}; {BAND}"), &panels, 2)?;
         figures.push(Figure {
             stem,
             title: format!("Learning curves: {task}"),
             caption: format!(
-                "Evaluation return (`eval_return`) of every method against env steps on {task}; {BAND}. \
+                "Evaluation return (`eval_return`) against env steps on {task}: the CEMD variants (left) \
+                 and CEMD-4 against the baselines (right, where any has run), on one y range; {BAND}. \
                  Dashed: the demonstrations' mean return. Methods that take no env step (BC) have no \
                  curve here: their final return is in Table 1."
             ),
@@ -326,7 +372,7 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
                 y_desc: "r_g − r_gUB (mean per step)".into(),
                 lines: vec![line(results, &methods, task, "cemd1", "eval_rg_minus_rub")?],
                 reference: Some(("0 (bound is tight)".into(), 0.0)),
-                legend: Corner::LowerRight,
+                y_range: None,
             })
         })
         .collect();
@@ -366,14 +412,14 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
             y_desc: "return".into(),
             lines: returns,
             reference: None,
-            legend: Corner::LowerRight,
+            y_range: None,
         });
         panels.push(Panel {
             title: format!("{task}: BC error"),
             y_desc: "BC error (action MSE)".into(),
             lines: bc,
             reference: None,
-            legend: Corner::UpperRight,
+            y_range: None,
         });
     }
     if !panels.is_empty() {
@@ -426,38 +472,75 @@ mod tests {
         assert_eq!(slug("mjcf:robots/arm.xml"), "mjcf_robots_arm.xml");
     }
 
+    /// A finished hopper run of `method` whose `eval_return` is `points`.
+    fn run(method: &str, points: &[(f64, f64)]) -> Run {
+        let summary = Summary {
+            task: "hopper".into(),
+            method: method.into(),
+            seed: 0,
+            env_steps: Some(points[points.len() - 1].0 as u64),
+            final_return: Some(1.0),
+            final_return_std: Some(0.0),
+            final_episodes: Some(40),
+            final_emd: Some(1.0),
+            expert_return: Some(2.0),
+        };
+        Run {
+            task: "hopper".into(),
+            method: method.into(),
+            seed: Some(0),
+            dir: PathBuf::from("r"),
+            summary: Some(summary),
+            metrics: [("eval_return".to_string(), points.to_vec())].into_iter().collect(),
+        }
+    }
+
+    fn results_of(runs: Vec<Run>) -> Results {
+        Results { dir: PathBuf::from("r"), runs }
+    }
+
     #[test]
     fn a_method_without_env_steps_has_no_curve_against_them() {
-        let run = |method: &str, xs: &[f64]| {
-            let summary = Summary {
-                task: "hopper".into(),
-                method: method.into(),
-                seed: 0,
-                env_steps: Some(xs[xs.len() - 1] as u64),
-                final_return: Some(1.0),
-                final_return_std: Some(0.0),
-                final_episodes: Some(40),
-                final_emd: Some(1.0),
-                expert_return: Some(2.0),
-            };
-            let series: Vec<(f64, f64)> = xs.iter().enumerate().map(|(i, &x)| (x, i as f64)).collect();
-            Run {
-                task: "hopper".into(),
-                method: method.into(),
-                seed: Some(0),
-                dir: PathBuf::from("r"),
-                summary: Some(summary),
-                metrics: [("eval_return".to_string(), series)].into_iter().collect(),
-            }
-        };
         // BC logs its evaluations every 5000 updates, all at env step 0.
-        let results = Results {
-            dir: PathBuf::from("r"),
-            runs: vec![run("bc", &[0.0, 0.0, 0.0]), run("cemd4", &[5000.0, 10000.0, 15000.0])],
-        };
+        let results = results_of(vec![
+            run("bc", &[(0.0, 0.0), (0.0, 1.0), (0.0, 2.0)]),
+            run("cemd4", &[(5000.0, 0.0), (10000.0, 1.0), (15000.0, 2.0)]),
+        ]);
         let methods = results.methods();
         assert!(line(&results, &methods, "hopper", "bc", "eval_return").is_none());
         let cemd4 = line(&results, &methods, "hopper", "cemd4", "eval_return").unwrap();
         assert_eq!(cemd4.agg.xs, [5000.0, 10000.0, 15000.0]);
+    }
+
+    #[test]
+    fn learning_curves_put_the_baselines_beside_cemd4_on_one_y_range() {
+        let results = results_of(vec![
+            run("cemd1", &[(5000.0, 0.0), (10000.0, 100.0)]),
+            run("cemd4", &[(5000.0, 10.0), (10000.0, 3000.0)]),
+            run("sqil", &[(5000.0, -50.0), (10000.0, 20.0)]),
+            run("bc", &[(0.0, 5.0), (0.0, 6.0)]),
+        ]);
+        let methods = results.methods();
+        let panels = curve_panels(&results, &methods, "hopper");
+        let names = |p: &Panel| p.lines.iter().map(|l| l.method.clone()).collect::<Vec<_>>();
+        assert_eq!(panels.len(), 2);
+        assert_eq!(names(&panels[0]), ["cemd1", "cemd4"]);
+        assert_eq!(names(&panels[1]), ["cemd4", "sqil"]);
+        // Every line's range, -50 to 3000 (the expert's 2.0 within it), padded by 6% of 3050.
+        for p in &panels {
+            let (lo, hi) = p.y_range.unwrap();
+            assert!((lo - -233.0).abs() < 1e-9 && (hi - 3183.0).abs() < 1e-9, "{lo} {hi}");
+            assert_eq!(p.reference.as_ref().map(|r| r.1), Some(2.0));
+        }
+
+        // Without baselines: one panel, the variants.
+        let results = results_of(vec![
+            run("cemd1", &[(5000.0, 0.0), (10000.0, 1.0)]),
+            run("cemd4", &[(5000.0, 1.0), (10000.0, 2.0)]),
+        ]);
+        let panels = curve_panels(&results, &results.methods(), "hopper");
+        assert_eq!(panels.len(), 1);
+        assert_eq!(names(&panels[0]), ["cemd1", "cemd4"]);
+        assert!(curve_panels(&results, &results.methods(), "walker2d").is_empty());
     }
 }

@@ -235,12 +235,12 @@ fn draw_all<DB: DrawingBackend>(
     title: &str,
     panels: &[Panel],
     cols: usize,
+    legend_width: u32,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let root = root.titled(title, ("sans-serif", 24)).map_err(|e| e.to_string())?;
     let rows = panels.len().div_ceil(cols);
     let areas = root.split_evenly((rows, cols));
-    let legend_width = legend_width(panels);
     for (area, panel) in areas.iter().zip(panels) {
         draw_panel(area, panel, legend_width)?;
     }
@@ -260,16 +260,18 @@ fn write_figure(
     let rows = panels.len().div_ceil(cols) as u32;
     // A lone panel gets more room.
     let (w, h) = if panels.len() == 1 { (960, 600) } else { (760, 500) };
-    let w = w + legend_width(panels);
+    let legend = legend_width(panels);
+    let w = w + legend;
     let size = (cols as u32 * w, rows * h + 40);
     let png = out.join(format!("{stem}.png"));
     let fail = |path: &Path| {
         let path = path.to_path_buf();
         move |reason| ReportError::Figure { path, reason }
     };
-    draw_all(BitMapBackend::new(&png, size).into_drawing_area(), title, panels, cols).map_err(fail(&png))?;
+    draw_all(BitMapBackend::new(&png, size).into_drawing_area(), title, panels, cols, legend)
+        .map_err(fail(&png))?;
     let svg = out.join(format!("{stem}.svg"));
-    draw_all(SVGBackend::new(&svg, size).into_drawing_area(), title, panels, cols).map_err(fail(&svg))
+    draw_all(SVGBackend::new(&svg, size).into_drawing_area(), title, panels, cols, legend).map_err(fail(&svg))
 }
 
 /// A file-name-safe form of a task name (`mjcf:robots/arm.xml` -> `mjcf_robots_arm.xml`).

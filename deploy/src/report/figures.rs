@@ -449,6 +449,7 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
 
 #[cfg(test)]
 mod tests {
+    use std::collections::BTreeMap;
     use std::path::PathBuf;
 
     use super::super::{Run, Summary};
@@ -486,6 +487,8 @@ mod tests {
             final_episodes: Some(40),
             final_emd: Some(1.0),
             expert_return: Some(2.0),
+            train_wall_s: None,
+            updates_per_s: None,
         };
         Run {
             task: "hopper".into(),
@@ -494,6 +497,7 @@ mod tests {
             dir: PathBuf::from("r"),
             summary: Some(summary),
             metrics: [("eval_return".to_string(), points.to_vec())].into_iter().collect(),
+            metrics_by_updates: BTreeMap::new(),
         }
     }
 

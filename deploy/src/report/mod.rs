@@ -10,10 +10,12 @@
 //! and writes `OUT/REPORT.md` (Table 1: final return, raw and normalised by the expert's return;
 //! Table 2: true EMD; Welch's t-test of every method against cemd1; runs per cell; unfinished
 //! runs) with PNG and SVG figures beside it (learning curves per task, Figure 2: `r_g - r_gUB` of
-//! cemd1, Figure 3: return and BC error of cemd1 against cemd4). Tables and figures use finished
-//! runs only.
+//! cemd1, Figure 3: return and BC error of cemd1 against cemd4) and the course of each run
+//! (best evaluation, when the EMD reward began to carry signal, the largest `r_g - r_gUB`).
+//! Tables and figures use finished runs only.
 
 pub mod figures;
+pub mod runs;
 pub mod stats;
 pub mod tables;
 
@@ -118,6 +120,9 @@ pub struct Summary {
     pub final_emd: Option<f64>,
     /// The demonstrations' mean return.
     pub expert_return: Option<f64>,
+    /// Training's wall time and mean updates/s (optional keys: absent or null reads as None).
+    pub train_wall_s: Option<f64>,
+    pub updates_per_s: Option<f64>,
 }
 
 impl Summary {
@@ -136,7 +141,7 @@ impl Summary {
                 .map(str::to_owned)
                 .ok_or_else(|| bad(format!("`{k}` must be a string, got {}", obj[k])))
         };
-        let number = |k: &str| match &obj[k] {
+        let number = |k: &str| match obj.get(k).unwrap_or(&Value::Null) {
             Value::Null => Ok(None),
             Value::Number(n) => Ok(n.as_f64()),
             other => Err(bad(format!("`{k}` must be a number or null, got {other}"))),
@@ -159,6 +164,8 @@ impl Summary {
             final_episodes: count("final_episodes")?,
             final_emd: number("final_emd")?,
             expert_return: number("expert_return")?,
+            train_wall_s: number("train_wall_s")?,
+            updates_per_s: number("updates_per_s")?,
         })
     }
 }
@@ -175,13 +182,19 @@ pub struct Run {
     pub seed: Option<i64>,
     pub dir: PathBuf,
     pub summary: Option<Summary>,
-    /// Columns of metrics.csv by header name (empty if the file is absent).
+    /// Columns of metrics.csv by header name against env steps (empty if the file is absent).
     pub metrics: BTreeMap<String, Series>,
+    /// The same columns against the `updates` column (BC's evaluations all sit at env step 0).
+    pub metrics_by_updates: BTreeMap<String, Series>,
 }
 
 impl Run {
     pub fn series(&self, column: &str) -> &[(f64, f64)] {
         self.metrics.get(column).map(Vec::as_slice).unwrap_or(&[])
+    }
+
+    pub fn series_by_updates(&self, column: &str) -> &[(f64, f64)] {
+        self.metrics_by_updates.get(column).map(Vec::as_slice).unwrap_or(&[])
     }
 }
 
@@ -216,10 +229,15 @@ impl Results {
 /// Parses metrics.csv text: every column by header name, `(env_steps, value)` for the rows where
 /// both cells are finite numbers. Extra columns are kept, missing ones are simply absent.
 pub fn parse_metrics(text: &str) -> BTreeMap<String, Series> {
+    parse_metrics_against(text, "env_steps")
+}
+
+/// [`parse_metrics`] with another column (`updates`, say) as the x of every series.
+pub fn parse_metrics_against(text: &str, x_column: &str) -> BTreeMap<String, Series> {
     let mut lines = text.lines();
     let Some(header) = lines.next() else { return BTreeMap::new() };
     let header: Vec<&str> = header.split(',').map(str::trim).collect();
-    let Some(xi) = header.iter().position(|h| *h == "env_steps") else { return BTreeMap::new() };
+    let Some(xi) = header.iter().position(|h| *h == x_column) else { return BTreeMap::new() };
     let mut out: BTreeMap<String, Series> = BTreeMap::new();
     for line in lines {
         let cells: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -273,16 +291,18 @@ pub fn collect(dir: &Path) -> Result<Results, ReportError> {
                     None
                 };
                 let metrics_path = run_dir.join("metrics.csv");
-                let metrics = if metrics_path.is_file() {
-                    parse_metrics(&std::fs::read_to_string(&metrics_path).map_err(io_err(&metrics_path))?)
+                let text = if metrics_path.is_file() {
+                    std::fs::read_to_string(&metrics_path).map_err(io_err(&metrics_path))?
                 } else {
-                    BTreeMap::new()
+                    String::new()
                 };
+                let (metrics, metrics_by_updates) =
+                    (parse_metrics(&text), parse_metrics_against(&text, "updates"));
                 let (task, method, seed) = match &summary {
                     Some(s) => (s.task.clone(), s.method.clone(), Some(s.seed)),
                     None => (name(&task_dir), name(&method_dir), seed.parse().ok()),
                 };
-                runs.push(Run { task, method, seed, dir: run_dir, summary, metrics });
+                runs.push(Run { task, method, seed, dir: run_dir, summary, metrics, metrics_by_updates });
             }
         }
     }
@@ -313,7 +333,8 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&out).map_err(io_err(&out))?;
     let tables = build_tables(&results);
     let figs = figures::write_all(&results, &out)?;
-    let md = tables::render_report(&results, &tables, &figs);
+    let mut md = tables::render_report(&results, &tables, &figs);
+    md.push_str(&runs::markdown(&runs::courses(&results)));
     let report_path = out.join("REPORT.md");
     std::fs::write(&report_path, md).map_err(io_err(&report_path))?;
     if args.json {

@@ -449,7 +449,6 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
 
 #[cfg(test)]
 mod tests {
-    use std::collections::BTreeMap;
     use std::path::PathBuf;
 
     use super::super::{Run, Summary};
@@ -497,7 +496,7 @@ mod tests {
             dir: PathBuf::from("r"),
             summary: Some(summary),
             metrics: [("eval_return".to_string(), points.to_vec())].into_iter().collect(),
-            metrics_by_updates: BTreeMap::new(),
+            eval_return_by_updates: Vec::new(),
         }
     }
 

@@ -184,17 +184,13 @@ pub struct Run {
     pub summary: Option<Summary>,
     /// Columns of metrics.csv by header name against env steps (empty if the file is absent).
     pub metrics: BTreeMap<String, Series>,
-    /// The same columns against the `updates` column (BC's evaluations all sit at env step 0).
-    pub metrics_by_updates: BTreeMap<String, Series>,
+    /// `(updates, eval_return)`: where BC's evaluations, all at env step 0, came.
+    pub eval_return_by_updates: Series,
 }
 
 impl Run {
     pub fn series(&self, column: &str) -> &[(f64, f64)] {
         self.metrics.get(column).map(Vec::as_slice).unwrap_or(&[])
-    }
-
-    pub fn series_by_updates(&self, column: &str) -> &[(f64, f64)] {
-        self.metrics_by_updates.get(column).map(Vec::as_slice).unwrap_or(&[])
     }
 }
 
@@ -296,13 +292,14 @@ pub fn collect(dir: &Path) -> Result<Results, ReportError> {
                 } else {
                     String::new()
                 };
-                let (metrics, metrics_by_updates) =
-                    (parse_metrics(&text), parse_metrics_against(&text, "updates"));
+                let metrics = parse_metrics(&text);
+                let eval_return_by_updates =
+                    parse_metrics_against(&text, "updates").remove("eval_return").unwrap_or_default();
                 let (task, method, seed) = match &summary {
                     Some(s) => (s.task.clone(), s.method.clone(), Some(s.seed)),
                     None => (name(&task_dir), name(&method_dir), seed.parse().ok()),
                 };
-                runs.push(Run { task, method, seed, dir: run_dir, summary, metrics, metrics_by_updates });
+                runs.push(Run { task, method, seed, dir: run_dir, summary, metrics, eval_return_by_updates });
             }
         }
     }

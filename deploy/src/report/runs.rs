@@ -32,7 +32,6 @@ pub struct Course {
     pub best: Option<(f64, f64)>,
     /// The x of `best` counts updates, not env steps: every evaluation sat at env step 0 (BC).
     pub x_is_updates: bool,
-    pub evaluations: usize,
     /// The largest `reward_p50` of the run's rows; `None` where the method logs no EMD reward.
     pub reward_median_max: Option<f64>,
     /// The first env step whose `reward_p50` reached [`SIGNAL_MEDIAN`] (`None`: never).
@@ -56,7 +55,7 @@ impl Course {
     pub fn of(run: &Run, s: &Summary) -> Course {
         let by_steps = run.series("eval_return");
         let all_at_one_step = by_steps.len() > 1 && by_steps.iter().all(|p| p.0 == by_steps[0].0);
-        let by_updates = run.series_by_updates("eval_return");
+        let by_updates = run.eval_return_by_updates.as_slice();
         let x_is_updates = all_at_one_step && by_updates.len() == by_steps.len();
         let evals = if x_is_updates { by_updates } else { by_steps };
         let medians = run.series("reward_p50");
@@ -75,7 +74,6 @@ impl Course {
             final_emd: s.final_emd,
             best: max_by_value(evals),
             x_is_updates,
-            evaluations: evals.len(),
             reward_median_max: max_by_value(medians).map(|p| p.1),
             signal_from: medians.iter().find(|p| p.1 >= SIGNAL_MEDIAN).map(|p| p.0),
             rg_minus_rub_max: max_by_value(rg),
@@ -235,7 +233,7 @@ mod tests {
 
         assert_eq!(c4.best, Some((15000.0, 900.0)));
         assert!(!c4.x_is_updates);
-        assert_eq!((c4.evaluations, c4.first_emd, c4.final_emd), (4, Some(15.0), Some(7.5)));
+        assert_eq!((c4.first_emd, c4.final_emd), (Some(15.0), Some(7.5)));
         assert_eq!((c4.reward_median_max, c4.signal_from), (Some(0.02), Some(10000.0)));
         assert_eq!((c4.rg_minus_rub_max, c4.rg_minus_rub_positive), (Some((15000.0, 0.0)), 0));
         assert_eq!(c4.normalised, Some(0.42));
@@ -245,7 +243,7 @@ mod tests {
         assert_eq!(c1.best, Some((5000.0, 690.0)));
 
         assert!(bc.x_is_updates);
-        assert_eq!((bc.best, bc.evaluations), (Some((10000.0, 800.0)), 3));
+        assert_eq!(bc.best, Some((10000.0, 800.0)));
         assert_eq!((bc.reward_median_max, bc.signal_from), (None, None));
         assert_eq!((bc.train_wall_s, bc.updates_per_s), (None, Some(88.6)));
 

@@ -1,6 +1,7 @@
 //! `cemd sweep` as a user runs it: a small plan killed with SIGKILL mid-sweep (the whole process
 //! group, as the end of a session does) and rerun finishes every run, each metrics file continues
-//! across the seam, and `cemd report` makes both tables and the figures from the results.
+//! across the seam, and `cemd report` makes both tables and the figures from the results. Two
+//! sweeps started together on one grid share its runs: each run is trained once.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -193,4 +194,67 @@ actors = 1
         .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"))
         .count();
     assert!(pngs >= 3, "expected the figures beside REPORT.md, found {pngs} PNGs");
+}
+
+#[test]
+fn two_sweeps_on_one_grid_train_each_run_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("demos.npz");
+    write_demos(&demos);
+    let (results, work) = (dir.path().join("results"), dir.path().join("work"));
+    let plan = dir.path().join("plan.toml");
+    std::fs::write(
+        &plan,
+        format!(
+            r#"
+name = "shared-grid-test"
+tasks = ["inverted-pendulum"]
+methods = ["cemd1", "cemd4"]
+seeds = [0, 1]
+env_steps = 2000
+demos = "{demos}"
+jobs = 1
+eval_every = 1000
+eval_episodes = 2
+final_episodes = 2
+checkpoint_every = 500
+[base]
+actors = 1
+"#,
+            demos = demos.display(),
+        ),
+    )
+    .unwrap();
+    // Both sweeps queue the same four runs in the same order, so they meet on the first one.
+    let first_port = free_port();
+    let second_port = loop {
+        let p = free_port();
+        if p != first_port {
+            break p;
+        }
+    };
+    let start = |port: u16| {
+        let mut args = sweep_args(&plan, &results, &work);
+        args.extend(["--port".into(), port.to_string()]);
+        Process::start(&binary("cemd"), &args)
+    };
+    let (mut a, mut b) = (start(first_port), start(second_port));
+    let (status_a, status_b) = (a.wait(Duration::from_secs(400)), b.wait(Duration::from_secs(400)));
+    let logs = format!("first:\n{}\nsecond:\n{}", a.output(), b.output());
+    assert!(status_a.success() && status_b.success(), "{logs}");
+    assert_eq!(summaries(&results).len(), 4, "{logs}");
+    // Every run was trained by exactly one of them, from scratch, and none failed.
+    let trained: Vec<&str> = logs.lines().filter(|l| l.starts_with("done: ")).collect();
+    assert_eq!(trained.len(), 4, "{logs}");
+    let mut labels: Vec<&str> = trained.iter().map(|l| l.split(" (return").next().unwrap()).collect();
+    labels.sort();
+    labels.dedup();
+    assert_eq!(labels.len(), 4, "a run was trained twice: {logs}");
+    assert!(logs.contains("skipped: "), "the sweeps never met on a run: {logs}");
+    assert!(!logs.lines().any(|l| l.starts_with("failed: ")), "{logs}");
+    for d in checkpointed(&work) {
+        assert!(!d.join("failed.txt").exists(), "{}", d.display());
+        let log = std::fs::read_to_string(d.join("logs/learner.log")).unwrap();
+        assert!(!log.contains("resuming"), "{} was trained twice: {log}", d.display());
+    }
 }

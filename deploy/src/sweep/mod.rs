@@ -3,7 +3,8 @@
 //! policy is evaluated and its small results (`summary.json`, `metrics.csv`, `config.toml`) are
 //! written to the results directory, meant to be committed. Rerunning the same command skips what
 //! is done, resumes what was interrupted (`cemd up --resume`) and starts the rest; Ctrl-C or a
-//! kill -9 at any moment leaves everything resumable.
+//! kill -9 at any moment leaves everything resumable. Several sweeps may share one grid (its work
+//! and results directories): each run's lock lets one of them train it, and the others skip it.
 //!
 //! ```text
 //! RESULTS/plan.toml                              the plan, as given (unless it runs a part of the
@@ -50,6 +51,10 @@ pub struct SweepArgs {
     /// Runs at once (overrides the plan's `jobs`).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// The first embedded router's port, one per job slot from it on (overrides the plan's
+    /// `port`: a second sweep on the same plan needs its own).
+    #[arg(long)]
+    pub port: Option<u16>,
     /// Print every run's state and exit without running anything.
     #[arg(long)]
     pub status: bool,
@@ -125,7 +130,8 @@ fn default_work_root() -> PathBuf {
 
 /// `cemd sweep`.
 pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
-    let plan = Plan::read(&args.plan)?;
+    let mut plan = Plan::read(&args.plan)?;
+    plan.port = args.port.unwrap_or(plan.port);
     let runs = plan.runs()?;
     let dirs = Dirs::resolve(args, &plan);
     if args.status {
@@ -153,11 +159,16 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     let jobs = args.jobs.unwrap_or(plan.jobs).max(1);
     let outcome = execute(&plan, runs, &dirs, jobs, stop)?;
     eprintln!(
-        "sweep {}: {} of {} runs done{}{}",
+        "sweep {}: {} of {} runs done{}{}{}",
         plan.name,
         outcome.done,
         outcome.total,
         if outcome.failed.is_empty() { String::new() } else { format!(", {} failed", outcome.failed.len()) },
+        if outcome.elsewhere.is_empty() {
+            String::new()
+        } else {
+            format!(", {} being trained by another process", outcome.elsewhere.len())
+        },
         if stop.load(Ordering::Relaxed) { " (interrupted: rerun the same command to resume)" } else { "" },
     );
     for (label, error) in &outcome.failed {
@@ -168,11 +179,24 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// What one invocation of the sweep achieved.
+/// What one invocation of the sweep achieved (the workers' shared tally while it runs).
+#[derive(Debug, Clone, Default)]
 pub struct Outcome {
     pub total: usize,
     pub done: usize,
     pub failed: Vec<(String, String)>,
+    /// Runs another process was training when this one reached them.
+    pub elsewhere: Vec<String>,
+}
+
+/// What became of a run a worker took from the queue.
+pub enum Taken {
+    /// This process trained it (or resumed it) to its end and wrote its results.
+    Trained(Box<SweepRunSummary>),
+    /// Another sweep finished it after this one queued it.
+    DoneElsewhere,
+    /// Another process holds its lock: it is being trained there.
+    TrainingElsewhere,
 }
 
 /// A running run, as the progress display sees it.
@@ -203,8 +227,7 @@ pub fn execute(
     let remaining_steps: u64 = queue.iter().map(|r| r.config.total_env_steps).sum();
     let queue = Arc::new(Mutex::new(queue));
     let active: Arc<Mutex<Vec<Option<Active>>>> = Arc::new(Mutex::new((0..jobs).map(|_| None).collect()));
-    let failed = Arc::new(Mutex::new(Vec::new()));
-    let finished = Arc::new(Mutex::new(done));
+    let outcome = Arc::new(Mutex::new(Outcome { total, done, ..Outcome::default() }));
 
     let multi = indicatif::MultiProgress::new();
     if std::env::var_os("CEMD_NO_PROGRESS").is_some() {
@@ -231,8 +254,8 @@ pub fn execute(
     let started = Instant::now();
     let workers: Vec<_> = (0..jobs)
         .map(|slot| {
-            let (queue, active, failed, finished, stop) =
-                (queue.clone(), active.clone(), failed.clone(), finished.clone(), stop.clone());
+            let (queue, active, outcome, stop) =
+                (queue.clone(), active.clone(), outcome.clone(), stop.clone());
             let (dirs, plan) = (dirs.clone(), plan.clone());
             std::thread::spawn(move || loop {
                 if stop.load(Ordering::Relaxed) {
@@ -250,9 +273,21 @@ pub fn execute(
                     a[slot] = None;
                 }
                 match result {
-                    Ok(summary) => {
-                        if let Ok(mut n) = finished.lock() {
-                            *n += 1;
+                    Ok(Taken::DoneElsewhere) => {
+                        if let Ok(mut o) = outcome.lock() {
+                            o.done += 1;
+                        }
+                        eprintln!("skipped: {} (another sweep finished it)", spec.label());
+                    }
+                    Ok(Taken::TrainingElsewhere) => {
+                        eprintln!("skipped: {} (another process is training it)", spec.label());
+                        if let Ok(mut o) = outcome.lock() {
+                            o.elsewhere.push(spec.label());
+                        }
+                    }
+                    Ok(Taken::Trained(summary)) => {
+                        if let Ok(mut o) = outcome.lock() {
+                            o.done += 1;
                         }
                         eprintln!(
                             "done: {} (return {:.1} ± {:.1}{})",
@@ -268,8 +303,8 @@ pub fn execute(
                         eprintln!("failed: {}: {message}", spec.label());
                         let _ = std::fs::create_dir_all(&work);
                         let _ = std::fs::write(work.join("failed.txt"), &message);
-                        if let Ok(mut f) = failed.lock() {
-                            f.push((spec.label(), message));
+                        if let Ok(mut o) = outcome.lock() {
+                            o.failed.push((spec.label(), message));
                         }
                     }
                 }
@@ -306,7 +341,7 @@ pub fn execute(
             }
         }
         progressed_before = progressed_before.max(progressed_now);
-        let n = finished.lock().map(|n| *n).unwrap_or(0);
+        let n = outcome.lock().map(|o| o.done).unwrap_or(0);
         top.set_position(n as u64);
         let rate = progressed_before as f64 / started.elapsed().as_secs_f64().max(1.0);
         let left = remaining_steps.saturating_sub(progressed_before);
@@ -323,9 +358,8 @@ pub fn execute(
     for s in &slots {
         s.finish_and_clear();
     }
-    let done = finished.lock().map(|n| *n).unwrap_or(0);
-    let failed = failed.lock().map(|f| f.clone()).unwrap_or_default();
-    Ok(Outcome { total, done, failed })
+    let outcome = outcome.lock().map(|o| o.clone()).unwrap_or_default();
+    Ok(outcome)
 }
 
 fn format_duration(s: f64) -> String {
@@ -333,16 +367,16 @@ fn format_duration(s: f64) -> String {
     format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
 }
 
-/// Trains (or resumes) one run to its end, evaluates its final policy and writes its results.
-pub fn run_one(
-    plan: &Plan,
-    spec: &RunSpec,
-    dirs: &Dirs,
-    stop: &AtomicBool,
-) -> anyhow::Result<SweepRunSummary> {
+/// Trains (or resumes) one run to its end, evaluates its final policy and writes its results,
+/// unless another process holds the run or has finished it.
+pub fn run_one(plan: &Plan, spec: &RunSpec, dirs: &Dirs, stop: &AtomicBool) -> anyhow::Result<Taken> {
     let work = dirs.work_of(spec);
     std::fs::create_dir_all(&work).with_context(|| format!("creating {}", work.display()))?;
-    let _lock = RunLock::acquire(&work)?;
+    let Some(_lock) = RunLock::try_acquire(&work)? else { return Ok(Taken::TrainingElsewhere) };
+    // Checked under the lock: a sweep that queued this run before another finished it.
+    if dirs.results_of(spec).join("summary.json").is_file() {
+        return Ok(Taken::DoneElsewhere);
+    }
     let _ = std::fs::remove_file(work.join("failed.txt"));
     let mut config = spec.config.clone();
     config.run_dir = work.clone();
@@ -388,7 +422,7 @@ pub fn run_one(
         &out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
-    Ok(summary)
+    Ok(Taken::Trained(Box::new(summary)))
 }
 
 /// The final policy on `final_episodes` deterministic episodes, with the true EMD where the run has

@@ -132,7 +132,8 @@ impl RunLock {
         work.join(".lock")
     }
 
-    pub fn acquire(work: &Path) -> anyhow::Result<RunLock> {
+    /// Takes the lock, or `None` when another process holds it.
+    pub fn try_acquire(work: &Path) -> anyhow::Result<Option<RunLock>> {
         let path = Self::path(work);
         let file = std::fs::OpenOptions::new()
             .create(true)
@@ -142,8 +143,16 @@ impl RunLock {
             .with_context(|| format!("opening {}", path.display()))?;
         // SAFETY: flock on a file descriptor this function owns for the lock's lifetime.
         let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        anyhow::ensure!(rc == 0, "{} is being trained by another process (its lock is held)", work.display());
-        Ok(RunLock { _file: file })
+        if rc != 0 {
+            let error = std::io::Error::last_os_error();
+            anyhow::ensure!(
+                error.raw_os_error() == Some(libc::EWOULDBLOCK),
+                "locking {}: {error}",
+                path.display()
+            );
+            return Ok(None);
+        }
+        Ok(Some(RunLock { _file: file }))
     }
 
     pub fn is_held(work: &Path) -> bool {

@@ -67,8 +67,14 @@ fn sweep_args(plan: &Path, results: &Path, work: &Path) -> Vec<String> {
     ]
 }
 
-#[test]
-fn a_sweep_killed_mid_run_resumes_and_finishes_every_run_then_reports() {
+/// A grid of four inverted-pendulum runs (CEMD-1 and CEMD-4, seeds 0 and 1) in a fresh directory:
+/// the directory, its plan (with a free router port), results and work paths.
+fn grid(
+    name: &str,
+    env_steps: u64,
+    jobs: usize,
+    final_episodes: usize,
+) -> (tempfile::TempDir, PathBuf, PathBuf, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let demos = dir.path().join("demos.npz");
     write_demos(&demos);
@@ -78,16 +84,16 @@ fn a_sweep_killed_mid_run_resumes_and_finishes_every_run_then_reports() {
         &plan,
         format!(
             r#"
-name = "resume-test"
+name = "{name}"
 tasks = ["inverted-pendulum"]
 methods = ["cemd1", "cemd4"]
 seeds = [0, 1]
-env_steps = 3000
+env_steps = {env_steps}
 demos = "{demos}"
-jobs = 2
+jobs = {jobs}
 eval_every = 1000
 eval_episodes = 2
-final_episodes = 3
+final_episodes = {final_episodes}
 checkpoint_every = 500
 port = {port}
 [base]
@@ -98,6 +104,12 @@ actors = 1
         ),
     )
     .unwrap();
+    (dir, plan, results, work)
+}
+
+#[test]
+fn a_sweep_killed_mid_run_resumes_and_finishes_every_run_then_reports() {
+    let (dir, plan, results, work) = grid("resume-test", 3000, 2, 3);
 
     // Start the sweep in its own process group and kill the whole group once two runs have
     // checkpointed and not all are done.
@@ -198,33 +210,7 @@ actors = 1
 
 #[test]
 fn two_sweeps_on_one_grid_train_each_run_once() {
-    let dir = tempfile::tempdir().unwrap();
-    let demos = dir.path().join("demos.npz");
-    write_demos(&demos);
-    let (results, work) = (dir.path().join("results"), dir.path().join("work"));
-    let plan = dir.path().join("plan.toml");
-    std::fs::write(
-        &plan,
-        format!(
-            r#"
-name = "shared-grid-test"
-tasks = ["inverted-pendulum"]
-methods = ["cemd1", "cemd4"]
-seeds = [0, 1]
-env_steps = 2000
-demos = "{demos}"
-jobs = 1
-eval_every = 1000
-eval_episodes = 2
-final_episodes = 2
-checkpoint_every = 500
-[base]
-actors = 1
-"#,
-            demos = demos.display(),
-        ),
-    )
-    .unwrap();
+    let (_dir, plan, results, work) = grid("shared-grid-test", 2000, 1, 2);
     // Both sweeps queue the same four runs in the same order, so they meet on the first one.
     let first_port = free_port();
     let second_port = loop {

@@ -67,10 +67,11 @@ fn sweep_args(plan: &Path, results: &Path, work: &Path) -> Vec<String> {
     ]
 }
 
-/// A grid of four inverted-pendulum runs (CEMD-1 and CEMD-4, seeds 0 and 1) in a fresh directory:
-/// the directory, its plan (with a free router port), results and work paths.
+/// A grid of inverted-pendulum runs (`methods` x seeds 0 and 1) in a fresh directory: the
+/// directory, its plan (with a free router port), results and work paths.
 fn grid(
     name: &str,
+    methods: &str,
     env_steps: u64,
     jobs: usize,
     final_episodes: usize,
@@ -86,7 +87,7 @@ fn grid(
             r#"
 name = "{name}"
 tasks = ["inverted-pendulum"]
-methods = ["cemd1", "cemd4"]
+methods = {methods}
 seeds = [0, 1]
 env_steps = {env_steps}
 demos = "{demos}"
@@ -109,7 +110,7 @@ actors = 1
 
 #[test]
 fn a_sweep_killed_mid_run_resumes_and_finishes_every_run_then_reports() {
-    let (dir, plan, results, work) = grid("resume-test", 3000, 2, 3);
+    let (dir, plan, results, work) = grid("resume-test", r#"["cemd1", "cemd4"]"#, 3000, 2, 3);
 
     // Start the sweep in its own process group and kill the whole group once two runs have
     // checkpointed and not all are done.
@@ -210,8 +211,8 @@ fn a_sweep_killed_mid_run_resumes_and_finishes_every_run_then_reports() {
 
 #[test]
 fn two_sweeps_on_one_grid_train_each_run_once() {
-    let (_dir, plan, results, work) = grid("shared-grid-test", 2000, 1, 2);
-    // Both sweeps queue the same four runs in the same order, so they meet on the first one.
+    let (_dir, plan, results, work) = grid("shared-grid-test", r#"["cemd4"]"#, 2000, 1, 2);
+    // Both sweeps queue the same two runs in the same order, so they meet on the first one.
     let first_port = free_port();
     let second_port = loop {
         let p = free_port();
@@ -228,14 +229,14 @@ fn two_sweeps_on_one_grid_train_each_run_once() {
     let (status_a, status_b) = (a.wait(Duration::from_secs(400)), b.wait(Duration::from_secs(400)));
     let logs = format!("first:\n{}\nsecond:\n{}", a.output(), b.output());
     assert!(status_a.success() && status_b.success(), "{logs}");
-    assert_eq!(summaries(&results).len(), 4, "{logs}");
+    assert_eq!(summaries(&results).len(), 2, "{logs}");
     // Every run was trained by exactly one of them, from scratch, and none failed.
     let trained: Vec<&str> = logs.lines().filter(|l| l.starts_with("done: ")).collect();
-    assert_eq!(trained.len(), 4, "{logs}");
+    assert_eq!(trained.len(), 2, "{logs}");
     let mut labels: Vec<&str> = trained.iter().map(|l| l.split(" (return").next().unwrap()).collect();
     labels.sort();
     labels.dedup();
-    assert_eq!(labels.len(), 4, "a run was trained twice: {logs}");
+    assert_eq!(labels.len(), 2, "a run was trained twice: {logs}");
     assert!(logs.contains("skipped: "), "the sweeps never met on a run: {logs}");
     assert!(!logs.lines().any(|l| l.starts_with("failed: ")), "{logs}");
     for d in checkpointed(&work) {

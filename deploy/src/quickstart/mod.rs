@@ -59,8 +59,10 @@ pub struct QuickstartArgs {
     /// attempt.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub expert_attempts: u64,
-    /// Env steps of CEMD-4 training [default: the task's: 50k on the cart-poles (it matched a
-    /// mastered balance after 18-40k in our runs), 125k on the robots].
+    /// Env steps of CEMD-4 training [default: the task's: 25k on inverted-pendulum from its
+    /// shipped expert (every run matched it by 12.5k), at least 50k with `--train-expert` (a
+    /// trained expert's imitator matched it after 18-40k in our runs) and on pendulum-swingup,
+    /// 125k on the robots].
     #[arg(long)]
     pub imitation_steps: Option<u64>,
     /// Demonstration episodes.
@@ -144,12 +146,21 @@ fn phase_config(args: &QuickstartArgs, phase: &str) -> UpConfig {
     }
 }
 
+/// The fewest imitation steps by default from a trained expert: a freshly trained balance
+/// often chatters, and its imitators matched it only after 18-40k env steps (BENCHMARKS.md).
+const TRAINED_EXPERT_IMITATION_STEPS: u64 = 50_000;
+
 impl QuickstartArgs {
     /// The task's preset with every flag given on top.
     pub fn imitation(&self) -> Preset {
         let preset = Preset::for_task(&self.env);
+        let steps = if self.train_expert {
+            preset.imitation_steps.max(TRAINED_EXPERT_IMITATION_STEPS)
+        } else {
+            preset.imitation_steps
+        };
         Preset {
-            imitation_steps: self.imitation_steps.unwrap_or(preset.imitation_steps),
+            imitation_steps: self.imitation_steps.unwrap_or(steps),
             state_only: self.state_only.unwrap_or(preset.state_only),
             standardize: self.standardize.unwrap_or(preset.standardize),
             min_std: self.min_std.unwrap_or(preset.min_std),
@@ -419,5 +430,9 @@ mod tests {
         );
         let pendulum = Preset::for_task("inverted-pendulum");
         assert_eq!(imitation(&["--state-only", "false"]), Preset { state_only: false, ..pendulum });
+        // A trained expert gets the longer imitation, unless the flag says otherwise.
+        assert_eq!(imitation(&["--train-expert"]).imitation_steps, 50_000);
+        assert_eq!(imitation(&["--train-expert", "--imitation-steps", "9000"]).imitation_steps, 9000);
+        assert_eq!(imitation(&["--env", "hopper", "--train-expert"]).imitation_steps, 125_000);
     }
 }

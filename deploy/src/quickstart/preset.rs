@@ -24,7 +24,10 @@ impl Preset {
         if FAST_TASKS.contains(&task) {
             // Observation atoms in raw units with a sharper reward: the balance's states spread
             // 0.01-0.1, where PWIL's beta for unit-spread atoms leaves the reward nearly flat.
-            Self { imitation_steps: 50_000, state_only: true, standardize: false, min_std: 0.0, beta: 20.0 }
+            // 25k env steps on the balance: every run from its shipped expert balanced all 1000
+            // steps at every evaluation from 7.5-12.5k on (BENCHMARKS.md, "Quickstart").
+            let imitation_steps = if task == "inverted-pendulum" { 25_000 } else { 50_000 };
+            Self { imitation_steps, state_only: true, standardize: false, min_std: 0.0, beta: 20.0 }
         } else {
             // PWIL's state-action atoms, standardised, alpha and beta 5. 125k env steps (25k of
             // them TD3's random start) is where the hopper's CEMD-4 runs of the paper-lite grid
@@ -50,8 +53,10 @@ mod tests {
         for task in ["inverted-pendulum", "pendulum-swingup"] {
             let p = Preset::for_task(task);
             assert!(p.state_only && !p.standardize, "{task}");
-            assert_eq!((p.beta, p.imitation_steps), (20.0, 50_000), "{task}");
+            assert_eq!(p.beta, 20.0, "{task}");
         }
+        assert_eq!(Preset::for_task("inverted-pendulum").imitation_steps, 25_000);
+        assert_eq!(Preset::for_task("pendulum-swingup").imitation_steps, 50_000);
         for task in ["hopper", "walker2d", "halfcheetah", "ant", "humanoid"] {
             let p = Preset::for_task(task);
             assert!(!p.state_only && p.standardize, "{task}");

@@ -239,7 +239,9 @@ fn two_sweeps_on_one_grid_train_each_run_once() {
     assert_eq!(labels.len(), 2, "a run was trained twice: {logs}");
     assert!(logs.contains("skipped: "), "the sweeps never met on a run: {logs}");
     assert!(!logs.lines().any(|l| l.starts_with("failed: ")), "{logs}");
-    for d in checkpointed(&work) {
+    let trained_dirs = checkpointed(&work);
+    assert_eq!(trained_dirs.len(), 2, "{trained_dirs:?}");
+    for d in trained_dirs {
         assert!(!d.join("failed.txt").exists(), "{}", d.display());
         let log = std::fs::read_to_string(d.join("logs/learner.log")).unwrap();
         assert!(!log.contains("resuming"), "{} was trained twice: {log}", d.display());

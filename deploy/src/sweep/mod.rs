@@ -164,10 +164,10 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
         outcome.done,
         outcome.total,
         if outcome.failed.is_empty() { String::new() } else { format!(", {} failed", outcome.failed.len()) },
-        if outcome.elsewhere.is_empty() {
+        if outcome.elsewhere == 0 {
             String::new()
         } else {
-            format!(", {} being trained by another process", outcome.elsewhere.len())
+            format!(", {} being trained by another process", outcome.elsewhere)
         },
         if stop.load(Ordering::Relaxed) { " (interrupted: rerun the same command to resume)" } else { "" },
     );
@@ -186,7 +186,7 @@ pub struct Outcome {
     pub done: usize,
     pub failed: Vec<(String, String)>,
     /// Runs another process was training when this one reached them.
-    pub elsewhere: Vec<String>,
+    pub elsewhere: usize,
 }
 
 /// What became of a run a worker took from the queue.
@@ -282,7 +282,7 @@ pub fn execute(
                     Ok(Taken::TrainingElsewhere) => {
                         eprintln!("skipped: {} (another process is training it)", spec.label());
                         if let Ok(mut o) = outcome.lock() {
-                            o.elsewhere.push(spec.label());
+                            o.elsewhere += 1;
                         }
                     }
                     Ok(Taken::Trained(summary)) => {

@@ -80,6 +80,22 @@ fn bad_inputs_are_refused_before_anything_starts() {
     refused("quickstart", &["--min-std=-1"], "min-std");
     refused("quickstart", &["--expert-attempts", "0"], "expert-attempts");
 
+    // A sweep whose routers' ports would leave 1-65535 is refused before its results exist.
+    let plan = dir.path().join("plan.toml");
+    std::fs::write(
+        &plan,
+        "name = \"p\"\ntasks = [\"inverted-pendulum\"]\nmethods = [\"td3\"]\nseeds = [0]\nenv_steps = 1000\njobs = 2\n",
+    )
+    .unwrap();
+    let results = dir.path().join("results");
+    for port in ["0", "65535"] {
+        let out =
+            cemd(&["sweep", plan.to_str().unwrap(), "--results", results.to_str().unwrap(), "--port", port]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(&format!("port {port}")), "--port {port}: {err}");
+        assert!(!results.exists(), "a refused sweep must not create its results directory");
+    }
+
     let policy = dir.path().join("policy.safetensors");
     std::fs::write(&policy, b"not safetensors").unwrap();
     let out = cemd(&["demos", "record", "--policy", policy.to_str().unwrap(), "--out", "/dev/null"]);

@@ -134,6 +134,14 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
     plan.port = args.port.unwrap_or(plan.port);
     let runs = plan.runs()?;
     let dirs = Dirs::resolve(args, &plan);
+    let jobs = args.jobs.unwrap_or(plan.jobs).max(1);
+    anyhow::ensure!(
+        plan.port >= 1 && plan.port as usize + jobs - 1 <= u16::MAX as usize,
+        "port {}: the embedded routers of {jobs} job slots need ports {}-{}, within 1-65535",
+        plan.port,
+        plan.port,
+        plan.port as usize + jobs - 1
+    );
     if args.status {
         print!("{}", state::status_table(&runs, &dirs)?);
         return Ok(());
@@ -156,7 +164,6 @@ pub fn run(args: &SweepArgs, stop: &Arc<AtomicBool>) -> anyhow::Result<()> {
             );
         }
     }
-    let jobs = args.jobs.unwrap_or(plan.jobs).max(1);
     let outcome = execute(&plan, runs, &dirs, jobs, stop)?;
     eprintln!(
         "sweep {}: {} of {} runs done{}{}{}",

@@ -14,14 +14,44 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     // each other's temporary away (two sweeps recording one plan did).
     static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = path.with_file_name(format!(".{}.{}-{n}.tmp", name.to_string_lossy(), std::process::id()));
-    {
-        let mut file = File::create(&tmp)?;
+    let name = name.to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.{}-{n}.tmp", std::process::id()));
+    let written = File::create(&tmp).and_then(|mut file| {
         file.write_all(bytes)?;
-        file.sync_all()?;
+        file.sync_all()
+    });
+    if let Err(error) = written {
+        let _ = fs::remove_file(&tmp);
+        return Err(error);
     }
     fs::rename(&tmp, path)?;
-    sync_dir(path.parent().unwrap_or(Path::new(".")))
+    let dir = path.parent().unwrap_or(Path::new("."));
+    remove_stale_temporaries(dir, &name);
+    sync_dir(dir)
+}
+
+/// Removes the temporaries of `name` left by writers that are no longer alive (killed between
+/// the create and the rename): the names are per writer, so nothing else would replace them,
+/// and each kill of a resumed run would leave one more. Where `/proc` is missing, none is removed.
+fn remove_stale_temporaries(dir: &Path, name: &str) {
+    let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = fs::read_dir(dir) else { return };
+    let prefix = format!(".{name}.");
+    for entry in entries.flatten() {
+        let file_name = entry.file_name();
+        let Some(writer) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)?.strip_suffix(".tmp"))
+        else {
+            continue;
+        };
+        let Some((pid, count)) = writer.split_once('-') else { continue };
+        let (Ok(pid), Ok(_)) = (pid.parse::<u32>(), count.parse::<u64>()) else { continue };
+        if pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists() {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
 }
 
 /// Makes the directory's entries (creations, renames) durable.
@@ -73,6 +103,24 @@ mod tests {
         assert!(versions.contains(&fs::read(&path).unwrap()), "a torn or mixed file");
         let names: Vec<_> = fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names.len(), 1, "temporaries left: {names:?}");
+    }
+
+    #[test]
+    fn a_dead_writers_temporary_is_removed_and_a_live_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        // Beyond Linux's largest pid (2^22), so no such process; pid 1 is always alive.
+        let dead = dir.path().join(".metrics.csv.4294967294-0.tmp");
+        let live = dir.path().join(".metrics.csv.1-3.tmp");
+        let other = dir.path().join(".metrics.csv.old.4294967294-0.tmp");
+        for leftover in [&dead, &live, &other] {
+            fs::write(leftover, b"half").unwrap();
+        }
+        write_atomic(&path, b"whole").unwrap();
+        assert_eq!(fs::read(&path).unwrap(), b"whole");
+        assert!(!dead.exists(), "the dead writer's temporary is still there");
+        assert!(live.exists(), "a live writer's temporary was removed");
+        assert!(other.exists(), "another file's temporary was removed");
     }
 
     #[test]

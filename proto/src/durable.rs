@@ -25,7 +25,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         return Err(error);
     }
     fs::rename(&tmp, path)?;
-    let dir = path.parent().unwrap_or(Path::new("."));
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     remove_stale_temporaries(dir, &name);
     sync_dir(dir)
 }
@@ -34,7 +34,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 /// the create and the rename): the names are per writer, so nothing else would replace them,
 /// and each kill of a resumed run would leave one more. Where `/proc` is missing, none is removed.
 fn remove_stale_temporaries(dir: &Path, name: &str) {
-    let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
     if !Path::new("/proc/self").exists() {
         return;
     }

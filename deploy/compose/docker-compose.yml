@@ -22,6 +22,13 @@ x-cemd: &cemd
   networks: [cemd]
   restart: on-failure
   init: true
+  # The kernel gives up on a TCP connection whose data goes unacknowledged after about 13 s (5
+  # retransmissions), not 15 min (15): about when Zenoh's 10 s lease does. A peer cut off the
+  # network with its send buffer full otherwise keeps a write blocked for 15 min, and the TLS link
+  # cannot close until it returns, so the session stays registered under the peer's id and the
+  # peer, back on the network, cannot reconnect until then (zenoh issue #1886).
+  sysctls:
+    net.ipv4.tcp_retries2: 5
   # Settings for every service at once (`cemd node` applies them before its flags), e.g.
   # CEMD_SET="learner.batch_size=128 reward.alpha=5" docker-compose ... up
   environment:

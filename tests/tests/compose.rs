@@ -6,7 +6,10 @@
 //! training when the cut-off actor rejoins (about 40 s after its first update): an actor that
 //! restarts after the learner is gone waits for it, so with a shorter run (12000 steps finished in
 //! about 30 s on a quiet CI machine) the rejoined actor is never heard. Its settings beyond the
-//! compose file's variables come through `CEMD_SET`, as a user's would.
+//! compose file's variables come through `CEMD_SET`, as a user's would. The cut-off actor rejoins
+//! within seconds only because the compose file sets `net.ipv4.tcp_retries2=5`: with the kernel's
+//! 15, the router's write to it stays blocked for up to 15 min and its session cannot be replaced
+//! until then (this test failed that way in CI; the README's compose section says more).
 //!
 //! Without Docker (or debootstrap for the base image) the test says so and passes, except under
 //! CI (`CI=true`, set by `.ci/run`, which installs debootstrap), where it fails.
@@ -85,12 +88,15 @@ impl Cluster {
         let mut out = String::new();
         for service in ["router", "reward-server", "learner", "actor"] {
             for container in self.containers(service) {
-                let logs = Command::new("docker").args(["logs", "--tail", "25", &container]).output();
+                // The router's per-message access decisions (trace) would crowd out the rest.
+                let logs = Command::new("docker").args(["logs", "--tail", "2000", &container]).output();
                 let text = logs
                     .map(|o| {
                         String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr)
                     })
                     .unwrap_or_default();
+                let lines: Vec<&str> = text.lines().filter(|l| !l.contains("TRACE")).collect();
+                let text = lines[lines.len().saturating_sub(25)..].join("\n");
                 out += &format!("== {service} {} {:?}\n{text}\n", &container[..12], state_of(&container));
             }
         }
@@ -162,6 +168,11 @@ fn docker_now() -> String {
     format!("{}.{:09}", now.as_secs(), now.subsec_nanos())
 }
 
+/// Seconds since each actor was last seen, to one decimal.
+fn ages(last: &std::collections::BTreeMap<u32, Instant>) -> Vec<(u32, String)> {
+    last.iter().map(|(actor, t)| (*actor, format!("{:.1}", t.elapsed().as_secs_f64()))).collect()
+}
+
 fn state_of(container: &str) -> (String, i64) {
     let out = run(Command::new("docker").args([
         "inspect",
@@ -178,6 +189,9 @@ struct Seen {
     /// When each actor's transitions, and any of its messages, were last seen.
     actors: std::collections::BTreeMap<u32, Instant>,
     heard: std::collections::BTreeMap<u32, Instant>,
+    /// Each actor's newest progress record (paused, steps in flight, pace messages...): what a
+    /// failed wait prints of an actor that went quiet.
+    last_progress: std::collections::BTreeMap<u32, serde_json::Value>,
     updates: Vec<u64>,
     episodes_dropped: u64,
     /// The reward server's dropped episodes by actor id.
@@ -250,7 +264,9 @@ impl Seen {
                 continue;
             }
             // An actor's metrics come every second even while the rate limiter holds it back.
-            if let Some(actor) = d.key.rsplit_once("/metrics/actor/").and_then(|(_, id)| id.parse().ok()) {
+            let metrics_of: Option<u32> =
+                d.key.rsplit_once("/metrics/actor/").and_then(|(_, id)| id.parse().ok());
+            if let Some(actor) = metrics_of {
                 self.heard.insert(actor, Instant::now());
             }
             let Some(m) = json(&d.payload) else { continue };
@@ -271,11 +287,12 @@ impl Seen {
                         }
                     }
                 }
-            } else if d.key.contains("/metrics/actor/") {
+            } else if let Some(actor) = metrics_of {
                 let count = |k: &str| m.pointer(&format!("/policy_messages/{k}")).and_then(|v| v.as_u64());
                 if let Some(n) = count("malformed").zip(count("implausible")).map(|(a, b)| a + b) {
                     self.policy_refused = self.policy_refused.max(n);
                 }
+                self.last_progress.insert(actor, m);
             }
         }
     }
@@ -339,14 +356,16 @@ fn the_secured_compose_cluster_survives_a_killed_and_a_cut_off_actor_and_refuses
         while !done(seen) {
             if Instant::now() > deadline {
                 panic!(
-                    "timed out waiting for {what}: transitions seen from actors {:?}, metrics from {:?}, \
-                     learner updates up to {:?}, episodes dropped by actor {:?}, seen broken on the \
-                     wire by actor {:?}\n{}",
-                    seen.actors.keys().collect::<Vec<_>>(),
-                    seen.heard.keys().collect::<Vec<_>>(),
+                    "timed out waiting for {what}: transitions last seen from each actor (s ago) {:?}, \
+                     its metrics last heard (s ago) {:?}, learner updates up to {:?}, episodes dropped \
+                     by actor {:?}, seen broken on the wire by actor {:?}, each actor's newest progress \
+                     record {:?}\n{}",
+                    ages(&seen.actors),
+                    ages(&seen.heard),
                     seen.updates.iter().max(),
                     seen.dropped_by_actor,
                     seen.broken_by_actor,
+                    seen.last_progress,
                     cluster.diagnosis()
                 );
             }

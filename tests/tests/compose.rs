@@ -88,8 +88,9 @@ impl Cluster {
         let mut out = String::new();
         for service in ["router", "reward-server", "learner", "actor"] {
             for container in self.containers(service) {
-                // The router's per-message access decisions (trace) would crowd out the rest.
-                let logs = Command::new("docker").args(["logs", "--tail", "2000", &container]).output();
+                // The whole log, filtered: the router writes hundreds of access decisions (trace) a
+                // second, so any fixed tail could hold nothing else.
+                let logs = Command::new("docker").args(["logs", &container]).output();
                 let text = logs
                     .map(|o| {
                         String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr)

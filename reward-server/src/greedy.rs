@@ -4,7 +4,11 @@
 //! (see [`RewardConfig::mass_epsilon`]). For every agent atom, in arrival order:
 //! - greedy cost `e_g`: visit the still-open holes nearest first; a hole whose capacity is at most the
 //!   remaining mass is filled and closed, otherwise it takes the rest and the step ends;
-//! - lower-bound cost `e_LB = w * min_j d(x, y_j)`: all mass to the nearest atom, capacities ignored.
+//! - lower-bound cost `e_LB = w * min_j d(x, y_j)`: all mass to the nearest atom, capacities ignored
+//!   (the paper's eq. 6; [`UpperBound::Nearest`]), or to the nearest atom still open at this step
+//!   ([`UpperBound::NearestOpen`]). The greedy step's first hole is that open atom and every later
+//!   one is farther, so `e_LB <= e_g` holds for both; the open bound is clamped to `e_g` so that it
+//!   holds exactly when capacity runs out (below), not only up to rounding.
 //!
 //! Distances are summed in numpy's pairwise order, so they are bit-identical to PWIL's
 //! `np.linalg.norm`; holes at equal distance go to the lowest atom index, as numpy's `argmin` does.
@@ -24,7 +28,7 @@ use std::sync::Arc;
 use cemd_proto::demos::Scalar;
 
 use crate::expert::{ExpertSet, LANES};
-use crate::reward::{reward_of_cost, RewardConfig};
+use crate::reward::{reward_of_cost, RewardConfig, UpperBound};
 use crate::RewardError;
 
 /// Costs and rewards of one agent step.
@@ -32,7 +36,8 @@ use crate::RewardError;
 pub struct StepReward {
     /// Greedy coupling cost `e_g` of this step.
     pub greedy_cost: f64,
-    /// Lower-bound cost `e_LB` (all mass to the nearest expert atom); always `<= greedy_cost`.
+    /// Lower-bound cost `e_LB` (all mass to the nearest expert atom, or to the nearest open one:
+    /// [`RewardConfig::upper_bound`]); always `<= greedy_cost`.
     pub lb_cost: f64,
     /// Greedy reward `alpha * exp(-sigma * e_g)`.
     pub r_g: f64,
@@ -47,6 +52,7 @@ pub struct StreamRewarder {
     mass: f64,
     alpha: f64,
     sigma: f64,
+    upper_bound: UpperBound,
     /// Remaining capacity of each hole.
     capacity: Vec<f64>,
     /// 0 for an open hole, +inf for a closed one or padding; added to scanned distances.
@@ -73,6 +79,7 @@ impl StreamRewarder {
             mass,
             alpha: config.alpha,
             sigma: config.sigma(experts.reward_dim())?,
+            upper_bound: config.upper_bound,
             capacity: vec![0.0; experts.len()],
             closed: vec![0.0; padded],
             open: 0,
@@ -166,7 +173,8 @@ impl StreamRewarder {
         let (all, open) = scan_nearest::<FMA>(&self.dist2, &self.closed, true);
 
         let (nearest, nearest_distance) = self.resolve(&bound, all, false);
-        let lb_cost = self.mass * nearest_distance;
+        // The open bound's atom: the greedy step's first hole (the nearest one if none is open).
+        let mut open_distance = nearest_distance;
 
         let mut left = self.mass;
         let mut cost = 0.0;
@@ -176,6 +184,7 @@ impl StreamRewarder {
             } else {
                 self.resolve(&bound, open, true)
             };
+            open_distance = distance;
             loop {
                 let capacity = self.capacity[hole];
                 if left >= capacity {
@@ -208,6 +217,10 @@ impl StreamRewarder {
             cost += left * nearest_distance;
         }
         self.steps += 1;
+        let lb_cost = match self.upper_bound {
+            UpperBound::Nearest => self.mass * nearest_distance,
+            UpperBound::NearestOpen => (self.mass * open_distance).min(cost),
+        };
         StepReward {
             greedy_cost: cost,
             lb_cost,
@@ -633,7 +646,8 @@ mod tests {
 
     #[test]
     fn rewards_follow_the_mapping() {
-        let config = RewardConfig { alpha: 2.0, beta: 3.0, horizon: Some(4), mass_epsilon: 0.0 };
+        let config =
+            RewardConfig { alpha: 2.0, beta: 3.0, horizon: Some(4), mass_epsilon: 0.0, ..Default::default() };
         let mut s = StreamRewarder::new(experts_1d(&[0.0, 10.0]), &config).unwrap();
         let r = s.step(&[1.0], &[]).unwrap();
         let sigma = 3.0 * 4.0 / 1.0;
@@ -766,6 +780,88 @@ mod tests {
                 assert!(r.lb_cost <= r.greedy_cost && r.r_ub >= r.r_g);
             }
         }
+    }
+
+    /// Reference for the open bound, plainly in f64: greedy as PWIL's loop, the rest to the nearest
+    /// atom once all are closed; the bound from the nearest atom open before the step, then `min(e_g)`.
+    fn reference_open_bound(experts: &ExpertSet, atoms: &[Vec<f64>], mass: f64) -> Vec<(f64, f64)> {
+        let n = experts.len();
+        let mut capacity = vec![1.0 / n as f64; n];
+        atoms
+            .iter()
+            .map(|x| {
+                let d: Vec<f64> = (0..n).map(|j| exact_distance(experts.atom(j), x)).collect();
+                let nearest = d.iter().cloned().fold(f64::INFINITY, f64::min);
+                let open_min =
+                    (0..n).filter(|&j| capacity[j] > 0.0).map(|j| d[j]).fold(f64::INFINITY, f64::min);
+                let bound_distance = if open_min.is_finite() { open_min } else { nearest };
+                let (mut w, mut cost) = (mass, 0.0);
+                while w > 0.0 {
+                    let best = (0..n)
+                        .filter(|&j| capacity[j] > 0.0)
+                        .min_by(|&a, &b| d[a].total_cmp(&d[b]).then(a.cmp(&b)));
+                    let Some(best) = best else {
+                        cost += w * nearest;
+                        break;
+                    };
+                    let moved = w.min(capacity[best]);
+                    cost += moved * d[best];
+                    capacity[best] = if w >= capacity[best] { 0.0 } else { capacity[best] - w };
+                    w -= moved;
+                }
+                (cost, (mass * bound_distance).min(cost))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_open_bound_holds_at_every_step_and_a_held_pose_cannot_farm_it() {
+        let mut rng = ChaCha8Rng::seed_from_u64(33);
+        let (dim, steps) = (5, 60);
+        let obs: Vec<f32> = (0..steps * dim).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let d = Demonstrations::new(dim, 0, obs.clone(), vec![], vec![steps], None).unwrap();
+        let config = ExpertConfig { subsample: 3, standardize: false, ..Default::default() };
+        let experts = Arc::new(ExpertSet::build(&d, &config, 1).unwrap());
+        let horizon = 40;
+        let pose: Vec<f64> = obs[7 * dim..8 * dim].iter().map(|&v| f64::from(v) + 0.01).collect();
+        // Episodes built to farm a bound: a held pose, a jittered one, a drift; the last two run
+        // past the horizon, where every atom is used up.
+        let held = vec![pose.clone(); horizon];
+        let jittered: Vec<Vec<f64>> = (0..horizon + 20)
+            .map(|_| pose.iter().map(|v| v + rng.random_range(-0.05..0.05)).collect())
+            .collect();
+        let drift: Vec<Vec<f64>> =
+            (0..horizon * 2).map(|t| pose.iter().map(|v| v + 0.01 * t as f64).collect()).collect();
+        let (mut farmed, mut open_pay, mut greedy_pay) = (0.0, 0.0, 0.0);
+        for (name, episode) in [("held", &held), ("jittered", &jittered), ("drift", &drift)] {
+            let reward =
+                |upper_bound| RewardConfig { horizon: Some(horizon), upper_bound, ..Default::default() };
+            let mut open =
+                StreamRewarder::new(Arc::clone(&experts), &reward(UpperBound::NearestOpen)).unwrap();
+            let mut paper = StreamRewarder::new(Arc::clone(&experts), &reward(UpperBound::Nearest)).unwrap();
+            let expected = reference_open_bound(&experts, episode, open.agent_mass());
+            for (t, (x, (g, lb))) in episode.iter().zip(expected).enumerate() {
+                let r = open.step_atom(x).unwrap();
+                let p = paper.step_atom(x).unwrap();
+                assert!(
+                    close(r.greedy_cost, g) && close(r.lb_cost, lb),
+                    "{name} step {t}: {r:?} vs ({g}, {lb})"
+                );
+                assert!(r.lb_cost <= r.greedy_cost && r.r_ub >= r.r_g, "{name} step {t}: eq. 7, {r:?}");
+                assert_eq!(r.greedy_cost, p.greedy_cost, "the bound does not change r_g");
+                assert!(r.r_ub <= p.r_ub, "{name} step {t}: tighter than the paper's");
+                if name == "held" {
+                    (farmed, open_pay, greedy_pay) = (farmed + p.r_ub, open_pay + r.r_ub, greedy_pay + r.r_g);
+                }
+            }
+            if name != "held" {
+                assert!(open.overflow_steps() > 0, "{name} runs past the horizon");
+            }
+        }
+        // Held still, the paper's bound pays its atom at every step; the open one only until the
+        // atom is used up, then the next one's (farther) price, as r_g does.
+        assert!(open_pay < 0.5 * farmed, "open {open_pay} against the paper's {farmed}");
+        assert!(open_pay >= greedy_pay, "{open_pay} < {greedy_pay}");
     }
 
     #[test]

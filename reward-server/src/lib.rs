@@ -24,7 +24,7 @@ pub mod streams;
 pub use exact::{exact_emd, exact_transport, EmdError, Transport};
 pub use expert::{ExpertConfig, ExpertSet};
 pub use greedy::{StepReward, StreamRewarder};
-pub use reward::RewardConfig;
+pub use reward::{RewardConfig, UpperBound};
 pub use scale::{RewardScale, ScaleSummary};
 pub use score::{score, score_with, ScoreConfig, ScoreReport};
 

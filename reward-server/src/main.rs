@@ -79,6 +79,9 @@ struct ScoreArgs {
     /// Subtracted from the agent mass 1/T (PWIL's float-safety 1e-6; 0 for the exact 1/T).
     #[arg(long, default_value_t = RewardConfig::default().mass_epsilon)]
     mass_epsilon: f64,
+    /// The upper-bound reward's atom: `nearest` (the paper's) or `nearest-open`.
+    #[arg(long, value_enum, default_value = "nearest")]
+    upper_bound: cemd_reward_server::UpperBound,
     /// Print one JSON object (greedy_cost, lb_cost, r_g, r_ub, emd_greedy, emd_exact).
     #[arg(long)]
     json: bool,
@@ -89,13 +92,7 @@ struct ScoreArgs {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    cemd_fabric::logging::init("warn");
     match Cli::parse().command {
         Command::Score(args) => run_score(args),
         Command::ExactEmd(args) => run_exact_emd(args),
@@ -162,6 +159,7 @@ fn run_score(args: ScoreArgs) -> anyhow::Result<()> {
             beta: args.beta,
             horizon: Some(args.horizon),
             mass_epsilon: args.mass_epsilon,
+            upper_bound: args.upper_bound,
         },
         seed: args.seed,
     };

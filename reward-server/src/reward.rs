@@ -22,11 +22,31 @@ pub struct RewardConfig {
     /// its rewarder. Set 0 for the paper's exact `1/T`. Both the greedy cost and the lower bound use
     /// the same mass, so `e_LB <= e_g` holds exactly.
     pub mass_epsilon: f64,
+    /// Which atom the upper-bound reward `r_UB` measures a step against (`nearest`, the paper's:
+    /// the nearest atom, capacity ignored; or `nearest-open`, which cannot be farmed).
+    pub upper_bound: UpperBound,
+}
+
+/// The atom of the upper-bound cost `e_LB = w * d(x, y)`. Both satisfy the paper's eq. 7
+/// (`e_LB <= e_g`, so `r_UB >= r_g`) at every step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum UpperBound {
+    /// The paper's eq. 6: the nearest expert atom, whether or not its capacity is used up. A pose
+    /// held near one atom keeps earning it for ever while `r_g` moves on to farther atoms, so a
+    /// policy can farm `L_gUB` by standing still (RESULTS.md, "Why CEMD lost").
+    #[default]
+    Nearest,
+    /// The nearest atom that still has capacity at this step (the nearest one when all are
+    /// used up). The greedy coupling visits open atoms nearest first, so its first atom is this
+    /// one and every later atom is farther: the bound still holds, and an atom, once used up,
+    /// stops paying. It is tighter than `nearest` (closer to `r_g`), so it lifts `r_g` less.
+    NearestOpen,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        Self { alpha: 5.0, beta: 5.0, horizon: None, mass_epsilon: 1e-6 }
+        Self { alpha: 5.0, beta: 5.0, horizon: None, mass_epsilon: 1e-6, upper_bound: UpperBound::Nearest }
     }
 }
 

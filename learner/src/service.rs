@@ -450,6 +450,7 @@ pub fn run(
         Some(r) => RunDir::resume(&service.run_dir, &config_toml, r.progress.csv_rows)?,
         None => RunDir::create(&service.run_dir, &config_toml, false)?,
     };
+    let fresh = restored.is_none();
     let (mut learner, mut replay, progress) = match restored {
         Some(r) => (r.learner, r.replay, Some(r.progress)),
         None => (
@@ -462,7 +463,9 @@ pub fn run(
         Some(d) => {
             learner.set_expert_demos(&d.observations, &d.actions)?;
             let expert = ExpertSet::build(d, &service.expert, learner_cfg.seed)?;
-            if learner.method().needs_expert() {
+            // A resumed run's replay already holds its prefill.
+            let prefill = if fresh { learner_cfg.expert_prefill } else { 0 };
+            if learner.method().needs_expert() || prefill > 0 {
                 // The baselines learn from the steps the expert set holds (BC-full: from all).
                 let selection = if learner_cfg.effective_variant() == crate::Variant::BcFull {
                     Selection::all(d)
@@ -475,7 +478,18 @@ pub fn run(
                     transitions = transitions.num_transitions(),
                     "expert data of the method"
                 );
-                learner.set_expert_transitions(transitions)?;
+                if prefill > 0 {
+                    let alpha = service.reward.alpha as f32;
+                    let stored = crate::methods::prefill::prefill(&mut replay, &transitions, prefill, alpha)?;
+                    tracing::info!(
+                        rows = stored,
+                        reward = alpha,
+                        "replay prefilled with the expert's transitions"
+                    );
+                }
+                if learner.method().needs_expert() {
+                    learner.set_expert_transitions(transitions)?;
+                }
             }
             Some(ExpertScoring { expert: Arc::new(expert), reward: service.reward.clone() })
         }

@@ -158,6 +158,11 @@ impl ExpertTransitions {
         (&self.obs[row * o..(row + 1) * o], &self.action[row * a..(row + 1) * a], self.not_done[i])
     }
 
+    /// Transition `i`'s successor observation.
+    pub fn next_observation(&self, i: usize) -> &[f32] {
+        &self.next_obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
     /// A uniformly drawn transition index; an error when none has a successor.
     pub fn sample_transition(&self, rng: &mut ChaCha8Rng) -> Result<usize, LearnerError> {
         if self.with_next.is_empty() {

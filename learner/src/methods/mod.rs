@@ -10,6 +10,9 @@
 //! | `dac` ([`dac`]) | agent replay with absorbing states | discriminator logit | TD3 (masked target), discriminator |
 //! | `bc`, `bc-full` ([`bc`]) | expert pairs | none | regression of the actor |
 //!
+//! A CEMD run can also start from PWIL's expert prefill ([`prefill`], `expert_prefill`): the
+//! replay holds expert transitions at reward `alpha` before the agent's first step.
+//!
 //! The expert's transitions ([`expert`]) are the steps the reward server's expert set holds, so
 //! every method imitates the same demonstrations.
 
@@ -18,6 +21,7 @@ pub mod bc;
 pub mod dac;
 pub mod discriminator;
 pub mod expert;
+pub mod prefill;
 pub mod sqil;
 
 use rand_chacha::ChaCha8Rng;

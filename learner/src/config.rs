@@ -147,6 +147,15 @@ pub struct LearnerConfig {
     /// This many skipped updates in a row stop the learner with an error (default 100): the
     /// weights would never move again, and the last checkpoint holds the last good ones.
     pub max_skipped_in_a_row: u64,
+    /// `L_g`'s TD target from `td_n_step`-step returns along the stored trajectory (PWIL's D4PG
+    /// learns from 5-step returns) instead of TD3's one-step target; 1 (the default): one step.
+    /// The walk is the lower bound's (`crate::replay::ReplayBuffer::n_step`): it stops at a terminal
+    /// and where the trajectory's stored steps end. With `L_LB` on, it must equal its `n_step`.
+    pub td_n_step: usize,
+    /// PWIL's expert prefill (`crate::methods::prefill`; PWIL: 50000): a fresh CEMD run starts
+    /// with this many of the expert set's transitions in replay, at reward `alpha`, before the
+    /// agent's first step. 0 (the default, the paper's learner): an empty replay. Not env steps.
+    pub expert_prefill: usize,
     /// Behavioural cloning (variants `bc`, `bc-full`).
     pub bc: crate::methods::bc::BcConfig,
     /// AdRIL (variants `adril`, `adril-balanced`).
@@ -182,6 +191,8 @@ impl Default for LearnerConfig {
             max_loss: 1e10,
             max_grad_norm: 1e10,
             max_skipped_in_a_row: 100,
+            td_n_step: 1,
+            expert_prefill: 0,
             bc: Default::default(),
             adril: Default::default(),
             dac: Default::default(),
@@ -253,6 +264,25 @@ impl LearnerConfig {
         LossWeights { lambda_ub, lambda_lb, n_step }
     }
 
+    /// The trajectory walk an update needs, `(n, gamma)`: the lower bound's, or `L_g`'s n-step
+    /// target's; `None` when both are one-step.
+    pub fn n_step_walk(&self) -> Option<(usize, f32)> {
+        let w = self.loss_weights();
+        if w.lambda_lb > 0.0 {
+            Some((w.n_step, self.gamma))
+        } else {
+            (self.td_n_step > 1).then_some((self.td_n_step, self.gamma))
+        }
+    }
+
+    /// This config as a record of what a run used: `lambda_ub`, `lambda_lb` and `n_step` set to the
+    /// weights its variant resolves to ([`Self::loss_weights`]). A preset ignores those keys, so the
+    /// record reads back as the same run.
+    pub fn recorded(&self) -> Self {
+        let w = self.loss_weights();
+        Self { lambda_ub: w.lambda_ub, lambda_lb: w.lambda_lb, n_step: w.n_step, ..self.clone() }
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |msg: String| Err(ConfigError::Invalid(msg));
         if self.batch_size == 0 || self.replay_capacity == 0 {
@@ -317,6 +347,37 @@ impl LearnerConfig {
         if w.n_step == 0 {
             return bad("n_step must be at least 1".into());
         }
+        if self.td_n_step == 0 {
+            return bad("td_n_step must be at least 1".into());
+        }
+        if self.td_n_step > 1 {
+            if !matches!(crate::methods::Method::of(self), crate::methods::Method::Replay { .. }) {
+                return bad(format!(
+                    "td_n_step ({}) is for the CEMD variants and td3 (a walk along the agent's replay), not `{}`",
+                    self.td_n_step,
+                    self.method_name()
+                ));
+            }
+            if w.lambda_lb > 0.0 && w.n_step != self.td_n_step {
+                return bad(format!(
+                    "td_n_step ({}) must equal the lower bound's n_step ({}): one walk serves both",
+                    self.td_n_step, w.n_step
+                ));
+            }
+        }
+        if self.expert_prefill > 0 && !self.uses_reward_server() {
+            return bad(format!(
+                "expert_prefill ({}) is for the CEMD variants on the emd reward source (the baselines mix in the expert's transitions their own way), not `{}`",
+                self.expert_prefill,
+                self.method_name()
+            ));
+        }
+        if self.expert_prefill >= self.replay_capacity {
+            return bad(format!(
+                "expert_prefill ({}) must be below replay_capacity ({}): the agent's steps need room",
+                self.expert_prefill, self.replay_capacity
+            ));
+        }
         self.bc.validate().map_err(ConfigError::Invalid)?;
         self.adril.validate().map_err(ConfigError::Invalid)?;
         self.dac.validate().map_err(ConfigError::Invalid)?;
@@ -343,6 +404,49 @@ mod tests {
         for bad in ["max_action = 0.0\n", "action_bounds = { low = [1.0], high = [1.0] }\n"] {
             let err = LearnerConfig::from_toml(bad).unwrap_err().to_string();
             assert!(err.contains("action_bounds"), "{bad}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_record_states_the_weights_the_variant_resolves_to_and_reads_back_the_same() {
+        let cemd4 = LearnerConfig { variant: Variant::Cemd4, ..Default::default() };
+        let r = cemd4.recorded();
+        // REFERENCE.md section 1: CEMD-4 is L_g + 0.15 L_gUB + 0.15 L_LB, n = 6.
+        assert_eq!((r.lambda_ub, r.lambda_lb, r.n_step), (0.15, 0.15, 6));
+        assert_eq!(r.loss_weights(), cemd4.loss_weights());
+        let back = LearnerConfig::from_toml(&toml::to_string(&r).unwrap()).unwrap();
+        assert_eq!(back.loss_weights(), cemd4.loss_weights());
+        let td3 = LearnerConfig { reward_source: RewardSource::Env, lambda_ub: 0.3, ..Default::default() };
+        assert_eq!(td3.recorded().lambda_ub, 0.0, "an expert's TD3 has no bound term");
+    }
+
+    #[test]
+    fn the_walk_is_the_lower_bounds_or_the_n_step_targets_and_bad_combinations_are_refused() {
+        let cfg = |text: &str| LearnerConfig::from_toml(text);
+        assert_eq!(cfg("variant = \"cemd1\"\n").unwrap().n_step_walk(), None);
+        assert_eq!(cfg("variant = \"cemd1\"\ntd_n_step = 6\n").unwrap().n_step_walk(), Some((6, 0.99)));
+        assert_eq!(cfg("variant = \"cemd3\"\n").unwrap().n_step_walk(), Some((6, 0.99)));
+        assert_eq!(cfg("variant = \"cemd3\"\ntd_n_step = 6\n").unwrap().n_step_walk(), Some((6, 0.99)));
+        for (text, says) in [
+            ("variant = \"cemd4\"\ntd_n_step = 5\n", "n_step (6)"),
+            ("variant = \"dac\"\ntd_n_step = 5\n", "`dac`"),
+            ("td_n_step = 0\n", "at least 1"),
+        ] {
+            let err = cfg(text).unwrap_err().to_string();
+            assert!(err.contains("td_n_step") && err.contains(says), "{text}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_expert_prefill_is_refused_where_it_has_no_meaning() {
+        assert_eq!(LearnerConfig::from_toml("expert_prefill = 500\n").unwrap().expert_prefill, 500);
+        for (text, names) in [
+            ("expert_prefill = 500\nvariant = \"sqil\"\n", "`sqil`"),
+            ("expert_prefill = 500\nreward_source = \"env\"\n", "`td3`"),
+            ("expert_prefill = 500\nreplay_capacity = 500\n", "replay_capacity (500)"),
+        ] {
+            let err = LearnerConfig::from_toml(text).unwrap_err().to_string();
+            assert!(err.contains("expert_prefill") && err.contains(names), "{text}: {err}");
         }
     }
 }

@@ -261,7 +261,7 @@ impl Learner {
             })?;
             dac.update_discriminator(replay, expert, &mut self.rng)?;
         }
-        let n_step = (self.weights.lambda_lb > 0.0).then_some((self.weights.n_step, self.cfg.gamma));
+        let n_step = self.cfg.n_step_walk();
         let mut batch = std::mem::take(&mut self.batch);
         let sampled = self.method.sample(
             replay,
@@ -370,14 +370,15 @@ impl Learner {
     }
 
     /// The TD targets: `min(Q1', Q2')(s', pi'(s') + clipped noise)` for the one-step targets and, with
-    /// the lower bound, at the n-step bootstrap observations (one stacked forward pass for both).
+    /// an n-step walk (the lower bound's, or `L_g`'s with `td_n_step`), at its bootstrap observations
+    /// (one stacked forward pass for both).
     fn targets(&mut self, batch: &Batch) -> Result<Targets, LearnerError> {
         let (b, o, a) = (batch.size, self.net_obs_dim, self.act_dim);
-        let with_lb = self.weights.lambda_lb > 0.0;
+        let with_walk = self.cfg.n_step_walk().is_some();
         let s = &mut self.scratch;
         s.next_obs.clear();
         s.next_obs.extend_from_slice(&batch.next_obs);
-        if with_lb {
+        if with_walk {
             s.next_obs.extend_from_slice(&batch.lb_obs);
         }
         let m = s.next_obs.len() / o;
@@ -403,11 +404,13 @@ impl Learner {
         let gamma = self.cfg.gamma;
         let one_step =
             |r: &[f32]| -> Vec<f32> { (0..b).map(|j| r[j] + gamma * batch.not_done[j] * min_q[j]).collect() };
+        let n_step = || -> Vec<f32> {
+            (0..b).map(|j| batch.lb_return[j] + batch.lb_discount[j] * min_q[b + j]).collect()
+        };
         Ok(Targets {
-            y_g: one_step(&batch.reward),
+            y_g: if self.cfg.td_n_step > 1 { n_step() } else { one_step(&batch.reward) },
             y_ub: (self.weights.lambda_ub > 0.0).then(|| one_step(&batch.r_ub)),
-            y_lb: with_lb
-                .then(|| (0..b).map(|j| batch.lb_return[j] + batch.lb_discount[j] * min_q[b + j]).collect()),
+            y_lb: (self.weights.lambda_lb > 0.0).then(n_step),
         })
     }
 
@@ -807,6 +810,54 @@ mod tests {
             ..cfg
         };
         Learner::new(&cfg, OBS, ACT).unwrap()
+    }
+
+    #[test]
+    fn l_g_learns_from_hand_computed_n_step_returns_with_td_n_step() {
+        // One episode of 6 steps, rewards 1..=6, the last terminal; obs[0] = step.
+        let mut replay = ReplayBuffer::new(16, OBS, ACT);
+        let obs_of = |t: usize| [t as f32, 0.5, -0.5];
+        for t in 0..6 {
+            replay
+                .push(crate::replay::Transition {
+                    actor: 0,
+                    episode: 0,
+                    step: t as u32,
+                    obs: &obs_of(t),
+                    action: &[0.1, -0.1],
+                    next_obs: &obs_of(t + 1),
+                    r_g: (t + 1) as f32,
+                    r_ub: 0.0,
+                    env_reward: 0.0,
+                    terminal: t == 5,
+                })
+                .unwrap();
+        }
+        let cfg = LearnerConfig { td_n_step: 3, gamma: 0.9, policy_noise: 0.0, ..Default::default() };
+        let mut learner = tiny_learner(cfg);
+        assert_eq!(learner.config().n_step_walk(), Some((3, 0.9)));
+        let mut batch = Batch::default();
+        let method = learner.method().clone();
+        method.sample(&replay, None, &mut learner.rng, B, learner.cfg.n_step_walk(), &mut batch).unwrap();
+        let targets = learner.targets(&batch).unwrap();
+        assert!(targets.y_lb.is_none() && targets.y_ub.is_none(), "CEMD-1: L_g alone");
+        // min(Q1', Q2')(s, pi'(s)) by hand for one observation.
+        let v = |s: &[f32]| {
+            let x = Tensor::from_slice(s, (1, OBS), &Device::Cpu).unwrap();
+            let a = to_host(learner.actor_target.forward(&x).unwrap().output()).unwrap();
+            let sa: Vec<f32> = s.iter().chain(&a).copied().collect();
+            let sa = Tensor::from_slice(&sa, (1, OBS + ACT), &Device::Cpu).unwrap();
+            let q = to_host(learner.critic_target.forward(&sa).unwrap().output()).unwrap();
+            q[0].min(q[1])
+        };
+        for j in 0..B {
+            let t = batch.obs[j * OBS] as usize;
+            // Up to 3 rewards, stopping at the terminal step 5 (then no bootstrap).
+            let k = 3.min(6 - t);
+            let ret: f32 = (0..k).map(|i| 0.9f32.powi(i as i32) * (t + i + 1) as f32).sum();
+            let want = if t + k == 6 { ret } else { ret + 0.9f32.powi(k as i32) * v(&obs_of(t + k)) };
+            assert!((targets.y_g[j] - want).abs() < 1e-4, "step {t}: {} vs {want}", targets.y_g[j]);
+        }
     }
 
     #[test]

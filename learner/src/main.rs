@@ -94,7 +94,7 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::from_default_env()).init();
+    cemd_fabric::logging::init("error");
     match Cli::parse().command {
         Command::Bench(args) => bench(&args),
         Command::Run(args) => {

@@ -424,6 +424,8 @@ pub fn run_one(plan: &Plan, spec: &RunSpec, dirs: &Dirs, stop: &AtomicBool) -> a
     let mut recorded = config.for_task(cemd_actor::envs::make(&config.env)?.spec());
     recorded.run_dir = PathBuf::from(&spec.rel_dir);
     recorded.resume = false;
+    // The learner's seed is the run's, and the loss weights those of its variant.
+    recorded.learner = cemd_learner::LearnerConfig { seed: config.seed, ..config.learner.recorded() };
     cemd_proto::durable::write_atomic(&out.join("config.toml"), toml::to_string(&recorded)?.as_bytes())?;
     cemd_proto::durable::write_atomic(
         &out.join("summary.json"),

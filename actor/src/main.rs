@@ -55,10 +55,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    cemd_fabric::logging::init("error");
     match Cli::parse().command {
         Command::Envs { json } => list_envs(json),
         Command::Run(args) => {

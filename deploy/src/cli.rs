@@ -229,12 +229,7 @@ pub fn run_component(args: &ComponentArgs, stop: Arc<AtomicBool>) -> anyhow::Res
 }
 
 pub fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,cemd=info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    cemd_fabric::logging::init("warn,cemd=info");
     let cli = Cli::parse();
     let stop = cemd_fabric::stop_flag().context("installing the signal handler")?;
     match cli.command {

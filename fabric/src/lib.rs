@@ -4,10 +4,12 @@
 //! - [`channel`]: publishers with Block congestion control, subscribers whose callbacks only enqueue.
 //! - [`counters`]: received / decoded / dropped counts, published as metrics.
 //! - [`signals`]: SIGINT / SIGTERM to a stop flag.
+//! - [`logging`]: `tracing` to stderr, colour only on a terminal.
 //! - [`settings`]: `--config FILE`, `--set section.key=value`, `--print-config`.
 
 pub mod channel;
 pub mod counters;
+pub mod logging;
 pub mod session;
 pub mod settings;
 pub mod signals;

@@ -12,8 +12,11 @@
 //! runs) with PNG and SVG figures beside it (learning curves per task, Figure 2: `r_g - r_gUB` of
 //! cemd1, Figure 3: return and BC error of cemd1 against cemd4) and the course of each run
 //! (best evaluation, when the EMD reward began to carry signal, the largest `r_g - r_gUB`).
-//! Tables and figures use finished runs only.
+//! Tables and figures use finished runs only. With `--controls CDIR` (repeatable), a section
+//! "Against controls" sets each run beside the run of the same task, method and seed in CDIR
+//! (`controls`): how an experiment that changes one setting is read.
 
+pub mod controls;
 pub mod figures;
 pub mod runs;
 pub mod stats;
@@ -39,6 +42,10 @@ pub struct ReportArgs {
     /// Also print every table cell as a JSON array on stdout.
     #[arg(long)]
     pub json: bool,
+    /// Results directories whose runs are the controls of DIR's (same task, method and seed; the
+    /// first directory that has one wins): adds the section "Against controls".
+    #[arg(long)]
+    pub controls: Vec<PathBuf>,
 }
 
 /// What `report` refuses.
@@ -331,6 +338,10 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let tables = build_tables(&results);
     let figs = figures::write_all(&results, &out)?;
     let mut md = tables::render_report(&results, &tables, &figs);
+    if !args.controls.is_empty() {
+        let controls = args.controls.iter().map(|d| collect(d)).collect::<Result<Vec<_>, _>>()?;
+        md.push_str(&controls::markdown(&results, &controls::pairs(&results, &controls)));
+    }
     md.push_str(&runs::markdown(&runs::courses(&results)));
     let report_path = out.join("REPORT.md");
     std::fs::write(&report_path, md).map_err(io_err(&report_path))?;

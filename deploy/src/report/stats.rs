@@ -1,4 +1,4 @@
-//! Means, sample standard deviations and Welch's t-test.
+//! Means, sample standard deviations, Welch's t-test and the exact rank-sum test.
 
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
@@ -48,6 +48,42 @@ pub fn welch_t_test(a: &[f64], b: &[f64]) -> Option<WelchResult> {
     // The survival function keeps precision for small p (1 - cdf would round to 0).
     let p = (2.0 * dist.sf(t.abs())).min(1.0);
     Some(WelchResult { t, df, p })
+}
+
+/// The exact two-sided rank-sum (Mann-Whitney) test of `a` against `b`: the share of all
+/// `C(n_a + n_b, n_a)` ways to split the pooled values into groups of those sizes whose rank sum of
+/// the first group lies at least as far from its mean as `a`'s does (midranks for ties). Without
+/// ties it is `scipy.stats.mannwhitneyu(a, b, method="exact")`. With 3 runs a side it cannot go
+/// below 0.1. `None` for an empty side or more than 20 values in all (too many splits).
+pub fn exact_rank_sum_p(a: &[f64], b: &[f64]) -> Option<f64> {
+    let (na, n) = (a.len(), a.len() + b.len());
+    if a.is_empty() || b.is_empty() || n > 20 || a.iter().chain(b).any(|v| !v.is_finite()) {
+        return None;
+    }
+    let pooled: Vec<f64> = a.iter().chain(b).copied().collect();
+    // Midranks: 1-based, ties share the mean of their ranks.
+    let ranks: Vec<f64> = pooled
+        .iter()
+        .map(|&v| {
+            let below = pooled.iter().filter(|&&w| w < v).count() as f64;
+            let equal = pooled.iter().filter(|&&w| w == v).count() as f64;
+            below + (equal + 1.0) / 2.0
+        })
+        .collect();
+    let centre = na as f64 * (n as f64 + 1.0) / 2.0;
+    let observed = (ranks[..na].iter().sum::<f64>() - centre).abs();
+    let (mut extreme, mut total) = (0u64, 0u64);
+    for mask in 0u32..(1u32 << n) {
+        if mask.count_ones() as usize != na {
+            continue;
+        }
+        let sum: f64 = (0..n).filter(|&i| mask & (1 << i) != 0).map(|i| ranks[i]).sum();
+        total += 1;
+        if (sum - centre).abs() >= observed - 1e-9 {
+            extreme += 1;
+        }
+    }
+    Some(extreme as f64 / total as f64)
 }
 
 #[cfg(test)]
@@ -113,5 +149,20 @@ mod tests {
             2.138089935299395,
             1e-12
         ));
+    }
+
+    #[test]
+    fn the_exact_rank_sum_test_counts_the_splits_as_extreme_as_the_observed_one() {
+        // Fully separated 3 against 3: 2 of the C(6, 3) = 20 splits are as extreme (scipy: 0.1).
+        assert_eq!(exact_rank_sum_p(&[1.0, 2.0, 3.0], &[4.0, 5.0, 6.0]), Some(0.1));
+        assert_eq!(exact_rank_sum_p(&[6.0, 5.0, 4.0], &[1.0, 2.0, 3.0]), Some(0.1));
+        // 5 against 3, separated: 2 of C(8, 3) = 56.
+        let p = exact_rank_sum_p(&[1.0, 2.0, 3.0, 4.0, 5.0], &[6.0, 7.0, 8.0]).unwrap();
+        assert!((p - 2.0 / 56.0).abs() < 1e-12, "{p}");
+        // Interleaved 1,3 | 2,4: rank sum 4 of {3,4,4,5,5,6}; |4 - 5| = 1 is reached by 4 of 6.
+        let p = exact_rank_sum_p(&[1.0, 3.0], &[2.0, 4.0]).unwrap();
+        assert!((p - 4.0 / 6.0).abs() < 1e-12, "{p}");
+        assert_eq!(exact_rank_sum_p(&[], &[1.0]), None);
+        assert_eq!(exact_rank_sum_p(&[f64::NAN], &[1.0]), None);
     }
 }

@@ -554,7 +554,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         synthetic(dir.path());
         let out = dir.path().join("out");
-        run(&ReportArgs { dir: dir.path().to_path_buf(), out: Some(out.clone()), json: false }).unwrap();
+        run(&ReportArgs {
+            dir: dir.path().to_path_buf(),
+            out: Some(out.clone()),
+            json: false,
+            controls: Vec::new(),
+        })
+        .unwrap();
         let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
         assert!(
             md.contains("| hopper | 110.0 ± 10.0 (3) | — | **<u>210.0 ± 10.0 (3)</u>** | 50.0 ± - (1) |"),

@@ -35,6 +35,10 @@ pub enum Variant {
     /// DAC on TD3: absorbing states, reward the logit of a discriminator trained with a gradient
     /// penalty, `crate::methods::dac`.
     Dac,
+    /// TD3 on a constant reward, `constant_reward` at every step, whatever the agent does
+    /// (`crate::methods::constant`): no imitation at all, only survival on a robot whose episode
+    /// ends when it falls. The control that tells how much of a reward's success is survival.
+    Constant,
 }
 
 impl Variant {
@@ -62,6 +66,7 @@ impl Variant {
             Variant::Adril => "adril",
             Variant::AdrilBalanced => "adril-balanced",
             Variant::Dac => "dac",
+            Variant::Constant => "constant",
         }
     }
 }
@@ -147,6 +152,9 @@ pub struct LearnerConfig {
     /// This many skipped updates in a row stop the learner with an error (default 100): the
     /// weights would never move again, and the last checkpoint holds the last good ones.
     pub max_skipped_in_a_row: u64,
+    /// The TD reward of every step for variant `constant` (default 5, PWIL's alpha: the most the
+    /// EMD reward pays).
+    pub constant_reward: f32,
     /// `L_g`'s TD target from `td_n_step`-step returns along the stored trajectory (PWIL's D4PG
     /// learns from 5-step returns) instead of TD3's one-step target; 1 (the default): one step.
     /// The walk is the lower bound's (`crate::replay::ReplayBuffer::n_step`): it stops at a terminal
@@ -191,6 +199,7 @@ impl Default for LearnerConfig {
             max_loss: 1e10,
             max_grad_norm: 1e10,
             max_skipped_in_a_row: 100,
+            constant_reward: 5.0,
             td_n_step: 1,
             expert_prefill: 0,
             bc: Default::default(),
@@ -258,7 +267,8 @@ impl LearnerConfig {
                 | Variant::Sqil
                 | Variant::Adril
                 | Variant::AdrilBalanced
-                | Variant::Dac,
+                | Variant::Dac
+                | Variant::Constant,
             ) => (0.0, 0.0, 1),
         };
         LossWeights { lambda_ub, lambda_lb, n_step }
@@ -346,6 +356,9 @@ impl LearnerConfig {
         }
         if w.n_step == 0 {
             return bad("n_step must be at least 1".into());
+        }
+        if !self.constant_reward.is_finite() {
+            return bad(format!("constant_reward must be finite, got {}", self.constant_reward));
         }
         if self.td_n_step == 0 {
             return bad("td_n_step must be at least 1".into());

@@ -5,7 +5,8 @@
 //! name = "smoke"
 //! tasks = ["inverted-pendulum"]
 //! methods = ["cemd1", "cemd4"]   # "td3" (env reward, an expert), a CEMD preset or a baseline
-//!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac")
+//!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"),
+//!                                # or "constant" (a constant reward: survival only)
 //! seeds = [0, 1]               # or a table per method: { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
 //! env_steps = 3000               # or a table per task: { hopper = 200000, default = 100000 }
 //! demos = "experts"              # experts/<task>/demos.npz, or one file, or a table per task
@@ -115,8 +116,20 @@ fn default_port() -> u16 {
 }
 
 /// The methods a plan can name, and what each sets.
-pub const METHODS: &[&str] =
-    &["td3", "cemd1", "cemd2", "cemd3", "cemd4", "bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"];
+pub const METHODS: &[&str] = &[
+    "td3",
+    "cemd1",
+    "cemd2",
+    "cemd3",
+    "cemd4",
+    "bc",
+    "bc-full",
+    "sqil",
+    "adril",
+    "adril-balanced",
+    "dac",
+    "constant",
+];
 
 /// One run of the sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -322,7 +335,7 @@ actors = 1
             r#"
 name = "t"
 tasks = ["hopper"]
-methods = ["sqil", "bc", "bc-full", "adril", "adril-balanced", "dac", "cemd4"]
+methods = ["sqil", "bc", "bc-full", "adril", "adril-balanced", "dac", "constant", "cemd4"]
 seeds = [0]
 env_steps = 10
 demos = "experts"
@@ -337,6 +350,7 @@ demos = "experts"
             ("adril", Variant::Adril, false),
             ("adril-balanced", Variant::AdrilBalanced, false),
             ("dac", Variant::Dac, false),
+            ("constant", Variant::Constant, false),
             ("cemd4", Variant::Cemd4, true),
         ] {
             let r = runs.iter().find(|r| r.method == method).unwrap();

@@ -9,6 +9,7 @@
 //! | `adril`, `adril-balanced` ([`adril`]) | agent and expert pooled (or half each) | by tag and iteration | TD3 |
 //! | `dac` ([`dac`]) | agent replay with absorbing states | discriminator logit | TD3 (masked target), discriminator |
 //! | `bc`, `bc-full` ([`bc`]) | expert pairs | none | regression of the actor |
+//! | `constant` ([`constant`]) | uniform agent replay | `constant_reward` at every step | TD3 |
 //!
 //! A CEMD run can also start from PWIL's expert prefill ([`prefill`], `expert_prefill`): the
 //! replay holds expert transitions at reward `alpha` before the agent's first step.
@@ -18,6 +19,7 @@
 
 pub mod adril;
 pub mod bc;
+pub mod constant;
 pub mod dac;
 pub mod discriminator;
 pub mod expert;
@@ -56,6 +58,9 @@ pub enum Method {
     /// TD3 update and relabels the minibatch with it.
     Dac,
     Bc,
+    Constant {
+        reward: f32,
+    },
 }
 
 impl Method {
@@ -67,6 +72,7 @@ impl Method {
             (_, Variant::AdrilBalanced) => Method::Adril { config: cfg.adril.clone(), balanced: true },
             (_, Variant::Bc | Variant::BcFull) => Method::Bc,
             (_, Variant::Dac) => Method::Dac,
+            (_, Variant::Constant) => Method::Constant { reward: cfg.constant_reward },
             (_, Variant::Cemd1 | Variant::Cemd2 | Variant::Cemd3 | Variant::Cemd4 | Variant::Custom) => {
                 Method::Replay { field: RewardField::Greedy }
             }
@@ -82,7 +88,7 @@ impl Method {
 
     /// Whether its minibatches need the expert's transitions ([`crate::Learner::set_expert_transitions`]).
     pub fn needs_expert(&self) -> bool {
-        !matches!(self, Method::Replay { .. })
+        !matches!(self, Method::Replay { .. } | Method::Constant { .. })
     }
 
     /// Extra observation dimensions the networks see (DAC's absorbing-state indicator).
@@ -118,6 +124,7 @@ impl Method {
                 adril::sample(replay, expert()?, config, *balanced, rng, size, batch)
             }
             Method::Dac => dac::sample(replay, rng, size, batch),
+            Method::Constant { reward } => constant::sample(replay, *reward, rng, size, batch),
             Method::Bc => Err(LearnerError::Method("BC draws expert pairs, not TD3 minibatches".into())),
         }
     }

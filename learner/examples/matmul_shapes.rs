@@ -1,5 +1,4 @@
-//! Times the matmul shapes of one TD3 update on candle's matmul and on this CPU's kernel
-//! (`cemd_learner::matmul::Kernel::best`; profiling aid for BENCHMARKS.md).
+//! Times the candle CPU matmul shapes of one TD3 update (profiling aid for BENCHMARKS.md).
 use candle_core::{Device, Tensor};
 use std::time::Instant;
 
@@ -41,12 +40,11 @@ fn main() -> candle_core::Result<()> {
     let w2 = Tensor::randn(0f32, 1., (2, h, h), d)?;
     let f = 2.0 * (b * h * h) as f64;
     time("fwd [1,256,256]x[1,256,256]", f, || x.matmul(&w).unwrap());
-    use cemd_learner::matmul::{matmul, Kernel};
-    println!("kernel: {:?}", Kernel::best());
-    time("kernel fwd [1,256,256]x[1,256,256]", f, || matmul(&x, &w).unwrap());
-    time("kernel fwd [2,256,256]x[2,256,256]", 2.0 * f, || matmul(&x2, &w2).unwrap());
-    time("kernel dW x^T(view) dz [2]", 2.0 * f, || matmul(&x2.t().unwrap(), &x2).unwrap());
-    time("kernel dX dz W^T(view) [2]", 2.0 * f, || matmul(&x2, &w2.t().unwrap()).unwrap());
+    use cemd_learner::matmul::matmul;
+    time("avx512 fwd [1,256,256]x[1,256,256]", f, || matmul(&x, &w).unwrap());
+    time("avx512 fwd [2,256,256]x[2,256,256]", 2.0 * f, || matmul(&x2, &w2).unwrap());
+    time("avx512 dW x^T(view) dz [2]", 2.0 * f, || matmul(&x2.t().unwrap(), &x2).unwrap());
+    time("avx512 dX dz W^T(view) [2]", 2.0 * f, || matmul(&x2, &w2.t().unwrap()).unwrap());
     time("fwd [2,256,256]x[2,256,256]", 2.0 * f, || x2.matmul(&w2).unwrap());
     time("fwd [1,512,256]x[1,256,256]", 2.0 * f, || x512.matmul(&w).unwrap());
     time("dW x^T(view) dz [2]", 2.0 * f, || x2.t().unwrap().matmul(&x2).unwrap());

@@ -29,8 +29,6 @@ pub struct BenchOptions {
     pub checkpoint: Option<std::path::PathBuf>,
     /// Leave subnormal floats to the CPU's slow path (to measure what flushing them is worth).
     pub keep_denormals: bool,
-    /// The matmul kernel (`None`: the best this CPU runs); one the CPU lacks is refused.
-    pub kernel: Option<crate::matmul::Kernel>,
 }
 
 /// The measurement.
@@ -102,10 +100,6 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
     if opts.keep_denormals {
         crate::denormals::keep_denormals();
     }
-    if let Some(kernel) = opts.kernel.filter(|k| !k.available()) {
-        return Err(LearnerError::Shape(format!("this CPU cannot run the {kernel:?} matmul kernel")));
-    }
-    crate::matmul::force_kernel(opts.kernel);
     let cfg = LearnerConfig { variant: opts.variant, seed: opts.seed, ..LearnerConfig::default() };
     let mut learner = match &opts.checkpoint {
         Some(dir) => Learner::load_checkpoint(dir)?,

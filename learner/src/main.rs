@@ -52,9 +52,6 @@ struct BenchArgs {
     /// Leave subnormal floats to the CPU's slow path instead of flushing them to zero.
     #[arg(long)]
     keep_denormals: bool,
-    /// The matmul kernel (default: the best this CPU runs: avx512, else avx2-fma, else candle).
-    #[arg(long, value_enum)]
-    kernel: Option<cemd_learner::matmul::Kernel>,
 }
 
 fn bench(args: &BenchArgs) -> anyhow::Result<()> {
@@ -72,7 +69,6 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         seed: args.seed,
         checkpoint: args.checkpoint.clone(),
         keep_denormals: args.keep_denormals,
-        kernel: args.kernel,
     };
     let load_before = bench::load_average();
     let report = bench::run(&opts).context("benchmark failed")?;
@@ -83,9 +79,8 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         None => format!("fresh networks, obs {} act {} variant {variant}", args.obs_dim, args.act_dim),
     };
     let denormals = if args.keep_denormals { "kept" } else { "flushed" };
-    let kernel = args.kernel.unwrap_or_else(cemd_learner::matmul::Kernel::best);
     println!(
-        "cemd-learner bench {from}, threads {} batch {}, matmul {kernel:?}, subnormals {denormals} (load avg {} before; {} cpu-s): \
+        "cemd-learner bench {from}, threads {} batch {}, subnormals {denormals} (load avg {} before; {} cpu-s): \
          {} updates in {:.2} s, updates/s: {:.1}",
         args.threads,
         report.batch_size,

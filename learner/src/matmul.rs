@@ -1,86 +1,37 @@
-//! Batched f32 matmul `[G, M, K] x [G, K, N]` with AVX-512 and AVX2 + FMA microkernels, as a candle
-//! custom op.
+//! Batched f32 matmul `[G, M, K] x [G, K, N]` with an AVX-512 microkernel, as a candle custom op.
 //!
-//! The TD3 update is matmul-bound (about 80% of a profile). Candle's CPU matmul (the `gemm` crate on
-//! stable Rust) runs AVX2 kernels only, and packs or copies strided operands; these kernels cover the
-//! learner's shapes: any operand strides (so `x^T dz` and `dz W^T` need no copy), a stride-0 batch
-//! (one input shared by both critics), N >= 16. The kernel is chosen at run time ([`Kernel::best`]):
-//! AVX-512 (6 rows x 32 columns, two 16-lane registers) where the CPU has it, else AVX2 + FMA (6 x 16,
-//! two 8-lane registers: 12 accumulators of the 16 ymm registers), else candle's matmul, which also
-//! takes every other shape. Threads: candle's persistent barrier pool (sized by `CANDLE_NUM_THREADS` /
-//! `RAYON_NUM_THREADS`), splitting the column panels of the output. Its workers spin between calls
-//! (low latency on dedicated cores; on oversubscribed cores prefer one thread). rayon's pool measured
-//! slower here: 174 against 208 updates/s on two threads.
+//! Candle's CPU matmul (the `gemm` crate on stable Rust) runs AVX2 kernels only; on an AVX-512 machine
+//! that leaves half the FMA width unused, and the TD3 update is matmul-bound (about 80% of a profile).
+//! This kernel covers the learner's shapes: any operand strides (so `x^T dz` and `dz W^T` need no
+//! copy), a stride-0 batch (one input shared by both critics), N >= 16. Other shapes, and machines
+//! without AVX-512, use candle's matmul. Threads: candle's persistent barrier pool (sized by
+//! `CANDLE_NUM_THREADS` / `RAYON_NUM_THREADS`), splitting the 32-column panels of the output. Its
+//! workers spin between calls (low latency on dedicated cores; on oversubscribed cores prefer one
+//! thread). rayon's pool measured slower here: 174 against 208 updates/s on two threads.
 // AVX-512 intrinsics are stable since Rust 1.89, the workspace's MSRV.
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 
-/// A matmul path.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Kernel {
-    Avx512,
-    Avx2Fma,
-    /// Candle's own matmul: every CPU, every shape.
-    Candle,
-}
-
-impl Kernel {
-    /// Whether this CPU can run it.
-    pub fn available(self) -> bool {
-        match self {
-            Kernel::Avx512 => avx512_available(),
-            Kernel::Avx2Fma => avx2_fma_available(),
-            Kernel::Candle => true,
-        }
-    }
-
-    /// The fastest kernel this CPU runs.
-    pub fn best() -> Kernel {
-        [Kernel::Avx512, Kernel::Avx2Fma].into_iter().find(|k| k.available()).unwrap_or(Kernel::Candle)
-    }
-
-    /// The kernel this thread's matmuls take: the forced one ([`force_kernel`]) if the CPU has it,
-    /// else the best.
-    pub fn current() -> Kernel {
-        FORCED.get().filter(|k| k.available()).unwrap_or_else(Kernel::best)
-    }
-
-    /// Output columns per panel.
-    fn panel_width(self) -> usize {
-        match self {
-            Kernel::Avx512 => 32,
-            _ => 16,
-        }
-    }
-}
-
-/// `a.matmul(b)` for rank-3 operands, on this thread's kernel ([`Kernel::current`]) where the shape
-/// allows it.
+/// `a.matmul(b)` for rank-3 operands, on the AVX-512 kernel where it applies.
 pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     let n = b.dims().last().copied().unwrap_or(0);
-    match Kernel::current() {
-        kernel @ (Kernel::Avx512 | Kernel::Avx2Fma) if a.rank() == 3 && b.rank() == 3 && n >= 16 => {
-            a.apply_op2_no_bwd(b, &PanelMatmul(kernel))
-        }
-        _ => a.matmul(b),
+    if avx512_available() && !CANDLE_ONLY.get() && a.rank() == 3 && b.rank() == 3 && n >= 16 {
+        a.apply_op2_no_bwd(b, &Avx512Matmul)
+    } else {
+        a.matmul(b)
     }
 }
 
 thread_local! {
-    /// Set by [`force_kernel`]: the kernel this thread's matmuls take.
-    static FORCED: std::cell::Cell<Option<Kernel>> = const { std::cell::Cell::new(None) };
+    /// Set by [`use_candle_matmul`]: this thread's matmuls take candle's path.
+    static CANDLE_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-/// Routes this thread's later matmuls to `kernel` (`None`: the best one), so that tests and
-/// benchmarks cover every path this CPU has (the choice is made on the calling thread, before the
-/// kernel's pool is involved). A kernel the CPU lacks falls back to the best.
-pub fn force_kernel(kernel: Option<Kernel>) {
-    FORCED.set(kernel);
-}
-
-/// [`force_kernel`]`(Some(Kernel::Candle))` when `candle_only`, else the best kernel.
+/// Routes this thread's later matmuls to candle's kernels, the path of CPUs without AVX-512, so
+/// that tests cover it on every machine (the choice is made on the calling thread, before the
+/// kernel's pool is involved).
 pub fn use_candle_matmul(candle_only: bool) {
-    force_kernel(candle_only.then_some(Kernel::Candle));
+    CANDLE_ONLY.set(candle_only);
 }
 
 /// Whether this CPU runs the AVX-512 kernel.
@@ -96,25 +47,8 @@ pub fn avx512_available() -> bool {
     }
 }
 
-/// Whether this CPU runs the AVX2 + FMA kernel.
-pub fn avx2_fma_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVAILABLE.get_or_init(|| {
-            std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// Output columns per AVX-512 panel: two 16-lane registers.
+/// Output columns per panel: two 16-lane registers.
 const NR: usize = 32;
-/// Output columns per AVX2 panel: two 8-lane registers.
-const NR2: usize = 16;
 /// Output rows per microkernel call.
 const MR: usize = 6;
 
@@ -135,8 +69,7 @@ impl<'a> View<'a> {
     }
 }
 
-/// The op on one of the panel kernels (never [`Kernel::Candle`]).
-struct PanelMatmul(Kernel);
+struct Avx512Matmul;
 
 /// The output buffer, written by several threads at disjoint columns.
 struct OutPtr(*mut f32);
@@ -151,9 +84,9 @@ impl OutPtr {
     }
 }
 
-impl CustomOp2 for PanelMatmul {
+impl CustomOp2 for Avx512Matmul {
     fn name(&self) -> &'static str {
-        "panel-matmul"
+        "avx512-matmul"
     }
 
     fn cpu_fwd(
@@ -167,7 +100,7 @@ impl CustomOp2 for PanelMatmul {
         let (g2, k2, n) = l2.shape().dims3()?;
         if g != g2 || k != k2 {
             return Err(candle_core::Error::Msg(format!(
-                "panel-matmul: shapes {:?} x {:?} do not chain",
+                "avx512-matmul: shapes {:?} x {:?} do not chain",
                 l1.dims(),
                 l2.dims()
             )));
@@ -182,28 +115,22 @@ impl CustomOp2 for PanelMatmul {
         for (v, (rows, cols)) in [(a, (m, k)), (b, (k, n))] {
             let last = v.off + (g - 1) * v.sg + (rows - 1) * v.sr + (cols - 1) * v.sc;
             if last >= v.data.len() {
-                return Err(candle_core::Error::Msg("panel-matmul: operand view out of bounds".into()));
+                return Err(candle_core::Error::Msg("avx512-matmul: operand view out of bounds".into()));
             }
         }
         {
-            let kernel = self.0;
-            let nr = kernel.panel_width();
-            let panels = n.div_ceil(nr);
+            let panels = n.div_ceil(NR);
             let items = g * panels;
             let out_ptr = OutPtr(out.spare_capacity_mut().as_mut_ptr().cast::<f32>());
             let work = |range: std::ops::Range<usize>| {
-                let mut packed = vec![0f32; k * nr];
+                let mut packed = vec![0f32; k * NR];
                 for item in range {
                     let (gi, p) = (item / panels, item % panels);
-                    // SAFETY: `PanelMatmul` is only built with a kernel whose CPU features were
-                    // detected (`Kernel::current`); panel `p` of group `gi` is written by this thread only.
+                    // SAFETY: the kernel is only reached when avx512f was detected; panel `p` of group
+                    // `gi` is written by this thread only.
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
-                        let c = out_ptr.get().add(gi * m * n);
-                        match kernel {
-                            Kernel::Avx512 => panel(a, b, gi, p, (m, k, n), &mut packed, c),
-                            _ => panel_avx2(a, b, gi, p, (m, k, n), &mut packed, c),
-                        }
+                        panel(a, b, gi, p, (m, k, n), &mut packed, out_ptr.get().add(gi * m * n))
                     };
                     #[cfg(not(target_arch = "x86_64"))]
                     let _ = (gi, p, &mut packed, &out_ptr);
@@ -233,25 +160,6 @@ impl CustomOp2 for PanelMatmul {
     }
 }
 
-/// Copies rows `0..k`, columns `j0 .. j0 + cols` of group `gi` of `b` into `packed` (`k x W`,
-/// zero beyond `cols`): the panel the microkernel streams through.
-#[inline(always)]
-fn pack<const W: usize>(b: View<'_>, gi: usize, j0: usize, cols: usize, k: usize, packed: &mut [f32]) {
-    let b_base = b.off + gi * b.sg + j0 * b.sc;
-    for kk in 0..k {
-        let row = &mut packed[kk * W..(kk + 1) * W];
-        let src = b_base + kk * b.sr;
-        if b.sc == 1 {
-            row[..cols].copy_from_slice(&b.data[src..src + cols]);
-            row[cols..].fill(0.0);
-        } else {
-            for (jj, v) in row.iter_mut().enumerate() {
-                *v = if jj < cols { b.data[src + jj * b.sc] } else { 0.0 };
-            }
-        }
-    }
-}
-
 /// Computes output columns `32p .. 32p + 32` of group `gi`: packs that panel of `b`, then runs the
 /// microkernel over every block of six rows.
 #[cfg(target_arch = "x86_64")]
@@ -267,7 +175,19 @@ unsafe fn panel(
 ) {
     let j0 = p * NR;
     let cols = NR.min(n - j0);
-    pack::<NR>(b, gi, j0, cols, k, packed);
+    let b_base = b.off + gi * b.sg + j0 * b.sc;
+    for kk in 0..k {
+        let row = &mut packed[kk * NR..(kk + 1) * NR];
+        let src = b_base + kk * b.sr;
+        if b.sc == 1 {
+            row[..cols].copy_from_slice(&b.data[src..src + cols]);
+            row[cols..].fill(0.0);
+        } else {
+            for (jj, v) in row.iter_mut().enumerate() {
+                *v = if jj < cols { b.data[src + jj * b.sc] } else { 0.0 };
+            }
+        }
+    }
     let a_base = a.off + gi * a.sg;
     let mut i0 = 0;
     while i0 < m {
@@ -330,81 +250,6 @@ unsafe fn micro<const R: usize>(
     }
 }
 
-/// [`panel`] for AVX2 + FMA: output columns `16p .. 16p + 16` of group `gi`.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn panel_avx2(
-    a: View<'_>,
-    b: View<'_>,
-    gi: usize,
-    p: usize,
-    (m, k, n): (usize, usize, usize),
-    packed: &mut [f32],
-    out: *mut f32,
-) {
-    let j0 = p * NR2;
-    let cols = NR2.min(n - j0);
-    pack::<NR2>(b, gi, j0, cols, k, packed);
-    let a_base = a.off + gi * a.sg;
-    let mut i0 = 0;
-    while i0 < m {
-        let rows = MR.min(m - i0);
-        let a_ptr = a.data.as_ptr().add(a_base + i0 * a.sr);
-        let c_ptr = out.add(i0 * n + j0);
-        match rows {
-            6 => micro_avx2::<6>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-            5 => micro_avx2::<5>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-            4 => micro_avx2::<4>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-            3 => micro_avx2::<3>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-            2 => micro_avx2::<2>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-            _ => micro_avx2::<1>(a_ptr, a.sr, a.sc, packed.as_ptr(), k, c_ptr, n, cols),
-        }
-        i0 += rows;
-    }
-}
-
-/// `C[R x cols] = A[R x k] * Bp[k x 16]` on 8-lane registers: 2R accumulators (12 for R = 6), the
-/// panel's two registers and the broadcast fill 15 of the 16 ymm registers. A partial panel (the
-/// last, `cols < 16`) goes through a stack row, as AVX2 has no cheap masked store.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn micro_avx2<const R: usize>(
-    a: *const f32,
-    a_sr: usize,
-    a_sc: usize,
-    bp: *const f32,
-    k: usize,
-    c: *mut f32,
-    ldc: usize,
-    cols: usize,
-) {
-    use std::arch::x86_64::*;
-    let mut acc = [[_mm256_setzero_ps(); 2]; R];
-    for kk in 0..k {
-        let b0 = _mm256_loadu_ps(bp.add(kk * NR2));
-        let b1 = _mm256_loadu_ps(bp.add(kk * NR2 + 8));
-        let a_k = a.add(kk * a_sc);
-        for (r, acc_r) in acc.iter_mut().enumerate() {
-            let av = _mm256_set1_ps(*a_k.add(r * a_sr));
-            acc_r[0] = _mm256_fmadd_ps(av, b0, acc_r[0]);
-            acc_r[1] = _mm256_fmadd_ps(av, b1, acc_r[1]);
-        }
-    }
-    for (r, acc_r) in acc.iter().enumerate() {
-        let row = c.add(r * ldc);
-        if cols == NR2 {
-            _mm256_storeu_ps(row, acc_r[0]);
-            _mm256_storeu_ps(row.add(8), acc_r[1]);
-        } else {
-            let mut tmp = [0f32; NR2];
-            _mm256_storeu_ps(tmp.as_mut_ptr(), acc_r[0]);
-            _mm256_storeu_ps(tmp.as_mut_ptr().add(8), acc_r[1]);
-            std::ptr::copy_nonoverlapping(tmp.as_ptr(), row, cols);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -421,74 +266,53 @@ mod tests {
         }
     }
 
-    /// The panel kernels this CPU runs (the test covers them; the others are named as skipped).
-    fn panel_kernels() -> Vec<Kernel> {
-        let all = [Kernel::Avx512, Kernel::Avx2Fma];
-        for k in all.iter().filter(|k| !k.available()) {
-            eprintln!("{k:?}: this CPU lacks it, not tested here");
-        }
-        all.into_iter().filter(|k| k.available()).collect()
-    }
-
-    /// The learner trained on candle's matmul (the portable path) and on each kernel this CPU has:
-    /// the same seed and data give the same policy, up to float reassociation.
+    /// The learner trained on candle's matmul (the path of CPUs without AVX-512) and on the
+    /// kernel where this CPU has it: the same seed and data give the same policy, up to float
+    /// reassociation. On a CPU without AVX-512 both runs take candle's path.
     #[test]
-    fn the_learner_trains_alike_on_candles_matmul_and_on_each_kernel() {
+    fn the_learner_trains_alike_on_candles_matmul_and_on_the_kernel() {
         use crate::{Learner, LearnerConfig};
         let replay = crate::bench::random_replay(2000, 11, 3, 7).unwrap();
         let cfg = LearnerConfig { seed: 3, batch_size: 64, ..LearnerConfig::default() };
-        let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
-        let train = |kernel: Kernel| {
-            force_kernel(Some(kernel));
-            assert_eq!(Kernel::current(), kernel);
+        let train = |candle_only: bool| {
+            use_candle_matmul(candle_only);
             let mut learner = Learner::new(&cfg, 11, 3).unwrap();
             for _ in 0..30 {
                 learner.update(&replay).unwrap();
             }
-            force_kernel(None);
+            use_candle_matmul(false);
+            let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
             learner.act(&obs).unwrap()
         };
-        let candle = train(Kernel::Candle);
-        for kernel in panel_kernels() {
-            let got = train(kernel);
-            for (k, c) in got.iter().zip(&candle) {
-                assert!(
-                    k.is_finite() && (k - c).abs() <= 1e-3 * (1.0 + c.abs()),
-                    "{kernel:?}: {got:?} vs {candle:?}"
-                );
-            }
+        let (kernel, candle) = (train(false), train(true));
+        for (k, c) in kernel.iter().zip(&candle) {
+            assert!(k.is_finite() && (k - c).abs() <= 1e-3 * (1.0 + c.abs()), "{kernel:?} vs {candle:?}");
         }
         // Training moved the policy: the comparison is not between two untrained networks.
         let untrained = Learner::new(&cfg, 11, 3).unwrap();
+        let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
         let start = untrained.act(&obs).unwrap();
         assert!(start.iter().zip(&candle).any(|(s, c)| (s - c).abs() > 1e-3), "{start:?} vs {candle:?}");
     }
 
     #[test]
-    fn each_kernel_matches_candle_on_every_layout_the_learner_uses() {
+    fn matches_candle_on_every_layout_the_learner_uses() {
         let d = &Device::Cpu;
-        for kernel in panel_kernels() {
-            force_kernel(Some(kernel));
-            // N = 16 and 17 hit the AVX2 kernel's full and partial panels, 37 and 70 both kernels' tails.
-            for &(g, m, k, n) in
-                &[(2, 7, 5, 37), (1, 13, 1, 16), (1, 5, 9, 17), (2, 256, 18, 256), (1, 64, 33, 70)]
-            {
-                let a = Tensor::randn(0f32, 1., (g, m, k), d).unwrap();
-                let b = Tensor::randn(0f32, 1., (g, k, n), d).unwrap();
-                close(&matmul(&a, &b).unwrap(), &a.matmul(&b).unwrap());
-                // Transposed views (x^T dz and dz W^T).
-                let at = Tensor::randn(0f32, 1., (g, k, m), d).unwrap().t().unwrap();
-                close(&matmul(&at, &b).unwrap(), &at.matmul(&b).unwrap());
-                let bt = Tensor::randn(0f32, 1., (g, n, k), d).unwrap().t().unwrap();
-                close(&matmul(&a, &bt).unwrap(), &a.matmul(&bt).unwrap());
-                // A stride-0 batch (one input for both critics), and a narrowed group.
-                let shared = Tensor::randn(0f32, 1., (1, m, k), d).unwrap().broadcast_as((g, m, k)).unwrap();
-                close(&matmul(&shared, &b).unwrap(), &shared.matmul(&b).unwrap());
-                let one = b.narrow(0, g - 1, 1).unwrap();
-                let a1 = a.narrow(0, 0, 1).unwrap();
-                close(&matmul(&a1, &one).unwrap(), &a1.matmul(&one).unwrap());
-            }
-            force_kernel(None);
+        for &(g, m, k, n) in &[(2, 7, 5, 37), (1, 13, 1, 16), (2, 256, 18, 256), (1, 64, 33, 70)] {
+            let a = Tensor::randn(0f32, 1., (g, m, k), d).unwrap();
+            let b = Tensor::randn(0f32, 1., (g, k, n), d).unwrap();
+            close(&matmul(&a, &b).unwrap(), &a.matmul(&b).unwrap());
+            // Transposed views (x^T dz and dz W^T).
+            let at = Tensor::randn(0f32, 1., (g, k, m), d).unwrap().t().unwrap();
+            close(&matmul(&at, &b).unwrap(), &at.matmul(&b).unwrap());
+            let bt = Tensor::randn(0f32, 1., (g, n, k), d).unwrap().t().unwrap();
+            close(&matmul(&a, &bt).unwrap(), &a.matmul(&bt).unwrap());
+            // A stride-0 batch (one input for both critics), and a narrowed group.
+            let shared = Tensor::randn(0f32, 1., (1, m, k), d).unwrap().broadcast_as((g, m, k)).unwrap();
+            close(&matmul(&shared, &b).unwrap(), &shared.matmul(&b).unwrap());
+            let one = b.narrow(0, g - 1, 1).unwrap();
+            let a1 = a.narrow(0, 0, 1).unwrap();
+            close(&matmul(&a1, &one).unwrap(), &a1.matmul(&one).unwrap());
         }
     }
 }

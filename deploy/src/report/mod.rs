@@ -339,7 +339,17 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let figs = figures::write_all(&results, &out)?;
     let mut md = tables::render_report(&results, &tables, &figs);
     if !args.controls.is_empty() {
-        let controls = args.controls.iter().map(|d| collect(d)).collect::<Result<Vec<_>, _>>()?;
+        // A controls sweep that has not finished a run yet holds none; a missing directory is a typo.
+        let controls = args
+            .controls
+            .iter()
+            .map(|d| match collect(d) {
+                Err(ReportError::NoRuns { .. }) if d.is_dir() => {
+                    Ok(Results { dir: d.clone(), runs: Vec::new() })
+                }
+                other => other,
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         md.push_str(&controls::markdown(&results, &controls::pairs(&results, &controls)));
     }
     md.push_str(&runs::markdown(&runs::courses(&results)));

@@ -199,6 +199,19 @@ impl Run {
     pub fn series(&self, column: &str) -> &[(f64, f64)] {
         self.metrics.get(column).map(Vec::as_slice).unwrap_or(&[])
     }
+
+    /// The mean return of its evaluations made before its first update (the untrained actor: TD3's
+    /// start steps leave several), `None` where it has none.
+    pub fn untrained_return(&self) -> Option<f64> {
+        let updates = self.series("updates");
+        let before_learning: Vec<f64> = self
+            .series("eval_return")
+            .iter()
+            .filter(|(x, _)| updates.iter().any(|(ux, u)| ux == x && *u == 0.0))
+            .map(|&(_, r)| r)
+            .collect();
+        stats::mean(&before_learning)
+    }
 }
 
 /// Everything under DIR.
@@ -317,9 +330,9 @@ pub fn collect(dir: &Path) -> Result<Results, ReportError> {
     Ok(Results { dir: dir.to_path_buf(), runs })
 }
 
-/// The three tables (return, normalised return, EMD) of finished runs.
+/// The four tables (return, normalised return, normalised with a floor, EMD) of finished runs.
 pub fn build_tables(results: &Results) -> Vec<Table> {
-    [Metric::Return, Metric::NormalizedReturn, Metric::Emd]
+    [Metric::Return, Metric::NormalizedReturn, Metric::FlooredReturn, Metric::Emd]
         .into_iter()
         .map(|m| Table::build(m, results))
         .collect()

@@ -35,6 +35,10 @@ pub enum Metric {
     Return,
     /// `final_return` / the task's expert return (mean of its runs' `expert_return`).
     NormalizedReturn,
+    /// D4RL's score: `(final_return - U) / (E - U)`, E the expert return as above and U the task's
+    /// untrained return (mean of its runs' evaluations made before their first update), so 0 is
+    /// doing what an untrained actor does and 1 the expert.
+    FlooredReturn,
     /// `final_emd` (lower is better).
     Emd,
 }
@@ -45,6 +49,7 @@ impl Metric {
         match self {
             Metric::Return => "return",
             Metric::NormalizedReturn => "normalized_return",
+            Metric::FlooredReturn => "floored_return",
             Metric::Emd => "emd",
         }
     }
@@ -116,8 +121,10 @@ pub struct Table {
     pub methods: Vec<String>,
     /// Task-major: `cells[t * methods.len() + m]`.
     pub cells: Vec<Cell>,
-    /// The expert return each task's values are divided by (normalised table only).
+    /// The expert return each task's values are divided by (normalised tables only).
     pub expert: BTreeMap<String, Option<f64>>,
+    /// Each task's untrained return (the floored table's floor).
+    pub untrained: BTreeMap<String, Option<f64>>,
 }
 
 /// The expert level of each task: the mean `expert_return` of its finished runs, `None` where no
@@ -138,15 +145,36 @@ pub fn expert_levels(results: &Results) -> BTreeMap<String, Option<f64>> {
         .collect()
 }
 
+/// The untrained return of each task: the mean over its runs (finished or not) of each run's
+/// untrained evaluation ([`super::Run::untrained_return`]); `None` where no run has one (BC makes
+/// its first evaluation after updates).
+pub fn untrained_levels(results: &Results) -> BTreeMap<String, Option<f64>> {
+    results
+        .tasks()
+        .into_iter()
+        .map(|task| {
+            let xs: Vec<f64> =
+                results.runs.iter().filter(|r| r.task == task).filter_map(|r| r.untrained_return()).collect();
+            (task, mean(&xs))
+        })
+        .collect()
+}
+
 impl Table {
     pub fn build(metric: Metric, results: &Results) -> Table {
         let tasks = results.tasks();
         let methods = results.methods();
         let expert = expert_levels(results);
+        let untrained = untrained_levels(results);
+        let level = |levels: &BTreeMap<String, Option<f64>>, task: &str| levels.get(task).copied().flatten();
         let value = |s: &Summary| -> Option<f64> {
             let v = match metric {
                 Metric::Return => s.final_return,
-                Metric::NormalizedReturn => Some(s.final_return? / expert.get(&s.task).copied().flatten()?),
+                Metric::NormalizedReturn => Some(s.final_return? / level(&expert, &s.task)?),
+                Metric::FlooredReturn => {
+                    let (e, u) = (level(&expert, &s.task)?, level(&untrained, &s.task)?);
+                    (e > u).then_some((s.final_return? - u) / (e - u))
+                }
                 Metric::Emd => s.final_emd,
             }?;
             v.is_finite().then_some(v)
@@ -187,7 +215,7 @@ impl Table {
                 }
             }
         }
-        Table { metric, tasks, methods, cells, expert }
+        Table { metric, tasks, methods, cells, expert, untrained }
     }
 
     pub fn cell(&self, task: &str, method: &str) -> Option<&Cell> {
@@ -340,6 +368,25 @@ pub fn render_report(results: &Results, tables: &[Table], figures: &[Figure]) ->
                 );
                 s.push_str(&table.markdown());
             }
+            Metric::FlooredReturn => {
+                s.push_str("\n### Table 1c: normalised with a floor, (R - R_untrained) / (R_expert - R_untrained)\n\n");
+                s.push_str(
+                    "D4RL's score: 0 is what the untrained actor does, 1 the expert, below 0 worse than \
+                            doing nothing. R_untrained of a task is the mean over its runs of each run's \
+                            evaluations before its first update (the initial actor; TD3's start steps leave \
+                            several): ",
+                );
+                let levels: Vec<String> = table
+                    .untrained
+                    .iter()
+                    .map(|(t, u)| match u {
+                        Some(u) => format!("{t} {u:.1}"),
+                        None => format!("{t} none (no run evaluated before its first update)"),
+                    })
+                    .collect();
+                let _ = writeln!(s, "{}. Its p-values are those of Table 1.\n", levels.join(", "));
+                s.push_str(&table.markdown());
+            }
             Metric::Emd => {
                 s.push_str("\n## Table 2: true EMD to the demonstrations (lower is better)\n\n");
                 s.push_str(&table.markdown());
@@ -469,6 +516,49 @@ mod tests {
     }
 
     #[test]
+    fn the_floor_is_the_runs_evaluations_before_their_first_update() {
+        let run = |method: &str, ret: f64, evals: &[(f64, f64, f64)]| super::super::Run {
+            task: "hc".into(),
+            method: method.into(),
+            seed: Some(0),
+            dir: Default::default(),
+            summary: Some(Summary {
+                task: "hc".into(),
+                method: method.into(),
+                seed: 0,
+                env_steps: Some(20_000),
+                final_return: Some(ret),
+                final_return_std: Some(1.0),
+                final_episodes: Some(40),
+                final_emd: Some(1.0),
+                expert_return: Some(430.0),
+                train_wall_s: None,
+                updates_per_s: None,
+            }),
+            metrics: [
+                ("updates".to_string(), evals.iter().map(|&(x, u, _)| (x, u)).collect()),
+                ("eval_return".to_string(), evals.iter().map(|&(x, _, r)| (x, r)).collect()),
+            ]
+            .into_iter()
+            .collect(),
+            eval_return_by_updates: Vec::new(),
+        };
+        // cemd1: untrained at 5k and 10k (10, 30: mean 20), learning from 15k; cemd4: 40 at 5k.
+        let a = run("cemd1", 230.0, &[(5000.0, 0.0, 10.0), (10000.0, 0.0, 30.0), (15000.0, 100.0, 500.0)]);
+        let b = run("cemd4", 30.0, &[(5000.0, 0.0, 40.0), (10000.0, 50.0, 60.0)]);
+        assert_eq!((a.untrained_return(), b.untrained_return()), (Some(20.0), Some(40.0)));
+        let results = Results { dir: "r".into(), runs: vec![a, b] };
+        let floored = Table::build(Metric::FlooredReturn, &results);
+        // U = 30, E = 430: (230 - 30) / 400 and (30 - 30) / 400.
+        assert_eq!(floored.untrained["hc"], Some(30.0));
+        assert!(close(floored.cell("hc", "cemd1").unwrap().mean.unwrap(), 0.5));
+        assert!(close(floored.cell("hc", "cemd4").unwrap().mean.unwrap(), 0.0));
+        // The plain ratio keeps reading doing nothing as 30 / 430.
+        let plain = Table::build(Metric::NormalizedReturn, &results);
+        assert!(close(plain.cell("hc", "cemd4").unwrap().mean.unwrap(), 30.0 / 430.0));
+    }
+
+    #[test]
     fn a_row_keeps_four_significant_digits_of_its_median_cell_despite_an_outlier() {
         // Halfcheetah's true EMDs with BC's flipped seeds: median 9.47, so 3 decimals (not 0).
         assert_eq!(row_decimals(&[7.28, 9.64, 6.27, 9.47, 12.4, 2937.0, 9.2]), 3);
@@ -495,7 +585,7 @@ mod tests {
         assert_eq!(results.unfinished().count(), 1);
         assert_eq!(results.methods(), ["cemd1", "cemd2", "cemd4", "td3"]);
         let tables = build_tables(&results);
-        let (ret, norm, emd) = (&tables[0], &tables[1], &tables[2]);
+        let (ret, norm, emd) = (&tables[0], &tables[1], &tables[3]);
 
         let c1 = ret.cell("hopper", "cemd1").unwrap();
         assert_eq!((c1.n(), c1.mean, c1.std), (3, Some(110.0), Some(10.0)));
@@ -542,7 +632,7 @@ mod tests {
 
         let json = cells_json(&tables);
         let arr = json.as_array().unwrap();
-        assert_eq!(arr.len(), 3 * 2 * 4);
+        assert_eq!(arr.len(), 4 * 2 * 4);
         let td3_json = arr.iter().find(|c| c["table"] == "return" && c["method"] == "td3").unwrap();
         assert_eq!(td3_json["std"], Value::Null);
         assert_eq!(td3_json["p_vs_cemd1"], Value::Null);

@@ -9,7 +9,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::stats::mean;
-use super::tables::CEMD_VARIANTS;
+use super::tables::{untrained_levels, CEMD_VARIANTS};
 use super::{ReportError, Results};
 
 /// A written figure: `<stem>.png` and `<stem>.svg` in the output directory.
@@ -116,21 +116,40 @@ struct Line {
     agg: Aggregate,
 }
 
+/// A horizontal reference line, dashed or dotted (`dotted`), in its colour.
+#[derive(Debug, Clone, PartialEq)]
+struct Reference {
+    label: String,
+    level: f64,
+    dotted: bool,
+    color: RGBColor,
+}
+
+/// The reference lines' dark grey (the expert's, the untrained actor's, a bound's 0).
+const REFERENCE_GREY: RGBColor = RGBColor(64, 64, 64);
+
+impl Reference {
+    fn style(&self) -> (ShapeStyle, u32, u32) {
+        let (on, off) = if self.dotted { (3, 5) } else { (10, 6) };
+        (self.color.stroke_width(2), on, off)
+    }
+}
+
 struct Panel {
     title: String,
     y_desc: String,
     lines: Vec<Line>,
-    /// A dashed horizontal reference line.
-    reference: Option<(String, f64)>,
+    references: Vec<Reference>,
     /// The y range, where panels side by side share one; `None`: fitted to this panel's data.
     y_range: Option<(f64, f64)>,
 }
 
-/// The y range that holds every band and the reference line, padded by 6%.
-fn fitted_y_range(lines: &[Line], reference: Option<f64>) -> (f64, f64) {
+/// The y range that holds every band and reference line, padded by 6%.
+fn fitted_y_range(lines: &[Line], references: &[Reference]) -> (f64, f64) {
     let ys = lines.iter().flat_map(|l| l.agg.lo.iter().chain(&l.agg.hi).copied());
-    let (lo, hi) =
-        ys.chain(reference).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
+    let (lo, hi) = ys
+        .chain(references.iter().map(|r| r.level))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| (lo.min(y), hi.max(y)));
     let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
     let pad = ((hi - lo) * 0.06).max(1e-6 * hi.abs().max(1.0));
     (lo - pad, hi + pad)
@@ -142,12 +161,12 @@ fn fitted_y_range(lines: &[Line], reference: Option<f64>) -> (f64, f64) {
 fn legend_width(panels: &[Panel]) -> u32 {
     let labels = panels
         .iter()
-        .flat_map(|p| p.lines.iter().map(|l| &l.label).chain(p.reference.as_ref().map(|r| &r.0)));
+        .flat_map(|p| p.lines.iter().map(|l| &l.label).chain(p.references.iter().map(|r| &r.label)));
     let chars = labels.map(|l| l.chars().count()).max().unwrap_or(0) as u32;
     (34 + chars * 17 / 2 + 16).clamp(120, 360)
 }
 
-/// The legend, one entry per line and the reference, top-aligned beside the chart's axes.
+/// The legend, one entry per line and reference, top-aligned beside the chart's axes.
 fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let font = ("sans-serif", 16).into_font();
@@ -158,12 +177,17 @@ fn draw_legend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, panel: &Panel)
         area.draw(&Text::new(l.label.clone(), (x + 34, y - 9), font.clone())).map_err(err)?;
         y += 26;
     }
-    if let Some((label, _)) = &panel.reference {
-        let style = BLACK.mix(0.75).stroke_width(2);
-        for dash in [(x, x + 10), (x + 16, x + 26)] {
-            area.draw(&PathElement::new(vec![(dash.0, y), (dash.1, y)], style)).map_err(err)?;
+    for r in &panel.references {
+        let (style, on, off) = r.style();
+        let (on, off) = (on as i32, off as i32);
+        let mut start = x;
+        while start < x + 26 {
+            let end = (start + on).min(x + 26);
+            area.draw(&PathElement::new(vec![(start, y), (end, y)], style)).map_err(err)?;
+            start += on + off;
         }
-        area.draw(&Text::new(label.clone(), (x + 34, y - 9), font.clone())).map_err(err)?;
+        area.draw(&Text::new(r.label.clone(), (x + 34, y - 9), font.clone())).map_err(err)?;
+        y += 26;
     }
     Ok(())
 }
@@ -175,8 +199,7 @@ fn draw_panel<DB: DrawingBackend>(
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     let x_max = panel.lines.iter().flat_map(|l| l.agg.xs.iter().copied()).fold(1.0, f64::max);
-    let (y0, y1) =
-        panel.y_range.unwrap_or_else(|| fitted_y_range(&panel.lines, panel.reference.as_ref().map(|r| r.1)));
+    let (y0, y1) = panel.y_range.unwrap_or_else(|| fitted_y_range(&panel.lines, &panel.references));
     let (area, legend) = area.split_horizontally(area.dim_in_pixel().0.saturating_sub(legend_width));
     draw_legend(&legend, panel)?;
     let mut chart = ChartBuilder::on(&area)
@@ -221,11 +244,10 @@ fn draw_panel<DB: DrawingBackend>(
             chart.draw_series(LineSeries::new(points, color.stroke_width(3))).map_err(err)?;
         }
     }
-    if let Some((_, level)) = &panel.reference {
-        let style = BLACK.mix(0.75).stroke_width(2);
-        chart
-            .draw_series(DashedLineSeries::new(vec![(0.0, *level), (x_max * 1.02, *level)], 10, 6, style))
-            .map_err(err)?;
+    for r in &panel.references {
+        let (style, on, off) = r.style();
+        let ends = vec![(0.0, r.level), (x_max * 1.02, r.level)];
+        chart.draw_series(DashedLineSeries::new(ends, on, off, style)).map_err(err)?;
     }
     Ok(())
 }
@@ -298,11 +320,27 @@ fn line(results: &Results, methods: &[String], task: &str, method: &str, column:
     Some(Line { method: method.to_string(), label, color: method_color(method, methods), agg })
 }
 
-/// The mean `expert_return` of a task's finished runs, whatever its sign (a reference line).
-fn expert_line(results: &Results, task: &str) -> Option<(String, f64)> {
-    let xs: Vec<f64> =
-        results.finished().filter(|(_, s)| s.task == task).filter_map(|(_, s)| s.expert_return).collect();
-    mean(&xs).filter(|v| v.is_finite()).map(|v| ("expert (demonstrations)".to_string(), v))
+/// A task's return reference lines: the mean `expert_return` of its finished runs (dashed), the
+/// untrained actor's return (`tables::untrained_levels`, dotted) and BC-full's final return (dotted;
+/// BC takes no env step, so it has no curve), where each exists.
+fn return_references(results: &Results, task: &str) -> Vec<Reference> {
+    let of_task = || results.finished().filter(move |(_, s)| s.task == task);
+    let expert: Vec<f64> = of_task().filter_map(|(_, s)| s.expert_return).collect();
+    let bc_full: Vec<f64> =
+        of_task().filter(|(_, s)| s.method == "bc-full").filter_map(|(_, s)| s.final_return).collect();
+    let untrained = untrained_levels(results).get(task).copied().flatten();
+    let bc_color = method_color("bc-full", &results.methods());
+    [
+        (mean(&expert), "expert (demonstrations)", false, REFERENCE_GREY),
+        (untrained, "untrained actor", true, REFERENCE_GREY),
+        (mean(&bc_full), "bc-full (final)", true, bc_color),
+    ]
+    .into_iter()
+    .filter_map(|(level, label, dotted, color)| {
+        let level = level.filter(|v| v.is_finite())?;
+        Some(Reference { label: label.to_string(), level, dotted, color })
+    })
+    .collect()
 }
 
 /// A task's learning-curve panels: the CEMD variants, and beside them (where any baseline has a
@@ -314,15 +352,15 @@ fn curve_panels(results: &Results, methods: &[String], task: &str) -> Vec<Panel>
     if lines.is_empty() {
         return Vec::new();
     }
-    let reference = expert_line(results, task);
-    let y_range = Some(fitted_y_range(&lines, reference.as_ref().map(|r| r.1)));
+    let references = return_references(results, task);
+    let y_range = Some(fitted_y_range(&lines, &references));
     let (variants, baselines): (Vec<Line>, Vec<Line>) =
         lines.into_iter().partition(|l| CEMD_VARIANTS.contains(&l.method.as_str()));
     let panel = |title: String, lines: Vec<Line>| Panel {
         title,
         y_desc: "return".into(),
         lines,
-        reference: reference.clone(),
+        references: references.clone(),
         y_range,
     };
     if baselines.is_empty() {
@@ -359,8 +397,9 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
             caption: format!(
                 "Evaluation return (`eval_return`) against env steps on {task}: the CEMD variants (left) \
                  and CEMD-4 against the baselines (right, where any has run), on one y range; {BAND}. \
-                 Dashed: the demonstrations' mean return. Methods that take no env step (BC) have no \
-                 curve here: their final return is in Table 1."
+                 Dashed: the demonstrations' mean return; dotted: the untrained actor's return (grey; the \
+                 runs' evaluations before their first update) and BC-full's final return (its colour). Methods that \
+                 take no env step (BC) have no curve here: their final return is in Table 1."
             ),
         });
     }
@@ -373,7 +412,12 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
                 title: task.clone(),
                 y_desc: "r_g − r_gUB (mean per step)".into(),
                 lines: vec![line(results, &methods, task, "cemd1", "eval_rg_minus_rub")?],
-                reference: Some(("0 (bound is tight)".into(), 0.0)),
+                references: vec![Reference {
+                    label: "0 (bound is tight)".into(),
+                    level: 0.0,
+                    dotted: false,
+                    color: REFERENCE_GREY,
+                }],
                 y_range: None,
             })
         })
@@ -412,15 +456,15 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
         panels.push(Panel {
             title: format!("{task}: evaluation return"),
             y_desc: "return".into(),
+            references: return_references(results, task),
             lines: returns,
-            reference: None,
             y_range: None,
         });
         panels.push(Panel {
             title: format!("{task}: BC error"),
             y_desc: "BC error (action MSE)".into(),
             lines: bc,
-            reference: None,
+            references: Vec::new(),
             y_range: None,
         });
     }
@@ -535,7 +579,12 @@ mod tests {
         for p in &panels {
             let (lo, hi) = p.y_range.unwrap();
             assert!((lo - -233.0).abs() < 1e-9 && (hi - 3183.0).abs() < 1e-9, "{lo} {hi}");
-            assert_eq!(p.reference.as_ref().map(|r| r.1), Some(2.0));
+            let levels: Vec<(&str, f64)> = p.references.iter().map(|r| (r.label.as_str(), r.level)).collect();
+            assert_eq!(
+                levels,
+                [("expert (demonstrations)", 2.0)],
+                "no run evaluated before an update, no bc-full"
+            );
         }
 
         // Without baselines: one panel, the variants.
@@ -547,5 +596,34 @@ mod tests {
         assert_eq!(panels.len(), 1);
         assert_eq!(names(&panels[0]), ["cemd1", "cemd4"]);
         assert!(curve_panels(&results, &results.methods(), "walker2d").is_empty());
+    }
+
+    #[test]
+    fn return_panels_show_the_untrained_actor_and_bc_full_beside_the_expert() {
+        // cemd1 evaluates 0.5 and 1.5 before its first update (untrained: 1.0), then learns.
+        let mut cemd1 = run("cemd1", &[(5000.0, 0.5), (10000.0, 1.5), (15000.0, 9.0)]);
+        cemd1.metrics.insert("updates".into(), vec![(5000.0, 0.0), (10000.0, 0.0), (15000.0, 50.0)]);
+        let mut bc_full = run("bc-full", &[(0.0, 1.0)]);
+        bc_full.summary.as_mut().unwrap().final_return = Some(1.8);
+        let results = results_of(vec![cemd1, bc_full]);
+        let references = return_references(&results, "hopper");
+        let got: Vec<(&str, f64, bool)> =
+            references.iter().map(|r| (r.label.as_str(), r.level, r.dotted)).collect();
+        assert_eq!(
+            got,
+            [
+                ("expert (demonstrations)", 2.0, false),
+                ("untrained actor", 1.0, true),
+                ("bc-full (final)", 1.8, true)
+            ]
+        );
+        // The figure draws with them (legend entries, dotted lines) without error.
+        let dir = tempfile::tempdir().unwrap();
+        let figures = write_all(&results, dir.path()).unwrap();
+        assert!(
+            figures.iter().any(|f| f.stem == "curves_hopper"),
+            "{:?}",
+            figures.iter().map(|f| &f.stem).collect::<Vec<_>>()
+        );
     }
 }

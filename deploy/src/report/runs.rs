@@ -58,7 +58,12 @@ impl Course {
         let by_updates = run.eval_return_by_updates.as_slice();
         let x_is_updates = all_at_one_step && by_updates.len() == by_steps.len();
         let evals = if x_is_updates { by_updates } else { by_steps };
-        let medians = run.series("reward_p50");
+        // From the first update on: during the start steps the actions are uniform-random, so a
+        // reward there says where random actions land, not that the learner has anything to climb.
+        let updates = run.series("updates");
+        let learning = |x: f64| updates.iter().any(|&(ux, u)| ux == x && u > 0.0);
+        let medians: Vec<(f64, f64)> =
+            run.series("reward_p50").iter().copied().filter(|&(x, _)| learning(x)).collect();
         let rg = run.series("eval_rg_minus_rub");
         Course {
             task: s.task.clone(),
@@ -74,7 +79,7 @@ impl Course {
             final_emd: s.final_emd,
             best: max_by_value(evals),
             x_is_updates,
-            reward_median_max: max_by_value(medians).map(|p| p.1),
+            reward_median_max: max_by_value(&medians).map(|p| p.1),
             signal_from: medians.iter().find(|p| p.1 >= SIGNAL_MEDIAN).map(|p| p.0),
             rg_minus_rub_max: max_by_value(rg),
             rg_minus_rub_positive: rg.iter().filter(|p| p.1 > 0.0).count(),
@@ -146,7 +151,8 @@ pub fn markdown(courses: &[Course]) -> String {
          final policy's. **Best evaluation**: the highest `eval_return` during training and the env step \
          of its evaluation (in updates for BC, which takes no env step). **Reward signal**: the env step \
          from which the per-step EMD reward's median (`reward_p50`) first reached {SIGNAL_MEDIAN:.0e}, \
-         and its largest median (`—`: the method logs no EMD reward). **Largest r_g − r_gUB**: over the \
+         and its largest median, both from the run's first update on (the start steps' uniform-random \
+         actions are not the learner's signal; `—`: the method logs no EMD reward). **Largest r_g − r_gUB**: over the \
          run's evaluations; Figure 2's bound makes it never positive, so a positive one is in bold with \
          its count. **Cost**: training's wall time and mean updates/s, as the machine was then (most runs shared it with another run or a build)."
     );
@@ -212,7 +218,8 @@ mod tests {
         let cemd4 = "5000,0,700,15,-1e-6,2e-6\n7500,2500,,,,5e-4\n10000,5000,300,14,-2e-6,1.5e-3\n\
                      15000,10000,900,9,0,0.02\n20000,15000,850,8,-3e-5,0.01\n";
         write(root, "ant", "cemd4", 0, summary("ant", "cemd4", 0, 840.0, 7.5), &format!("{head}{cemd4}"));
-        let cemd1 = "5000,0,690,16,-1e-6,1e-6\n10000,5000,400,15,2e-7,4e-4\n15000,10000,,,,5e-4\n\
+        // Its start steps' random actions land a median of 2e-3 before any update: not signal.
+        let cemd1 = "5000,0,690,16,-1e-6,2e-3\n10000,5000,400,15,2e-7,4e-4\n15000,10000,,,,5e-4\n\
                      20000,15000,450,17,-1e-5,3e-4\n";
         write(root, "ant", "cemd1", 0, summary("ant", "cemd1", 0, 460.0, 17.9), &format!("{head}{cemd1}"));
         let bc = "env_steps,updates,eval_return,eval_emd,eval_rg_minus_rub\n\

@@ -81,6 +81,9 @@ pub struct Cell {
     /// Welch's t-test of this cell against the task's cemd1 cell (`None` for cemd1 itself, or
     /// where undefined).
     pub vs_baseline: Option<WelchResult>,
+    /// The exact rank-sum test of this cell against cemd1's (`stats::exact_rank_sum_p`): what a
+    /// handful of seeds allows without assuming normal returns.
+    pub rank_p: Option<f64>,
     /// The best mean of the task's row (ties all bold).
     pub bold: bool,
     /// Better mean than cemd1's, with Welch's two-sided p < 0.05.
@@ -96,7 +99,8 @@ impl Cell {
         self.vs_baseline.map(|w| w.p)
     }
 
-    /// `{"table", "task", "method", "n", "mean", "std", "p_vs_cemd1", "bold", "underline"}`, null
+    /// `{"table", "task", "method", "n", "mean", "std", "p_vs_cemd1", "rank_p_vs_cemd1", "bold",
+    /// "underline"}`, null
     /// where undefined.
     pub fn to_json(&self) -> Value {
         json!({
@@ -107,6 +111,7 @@ impl Cell {
             "mean": self.mean,
             "std": self.std,
             "p_vs_cemd1": self.p_vs_baseline(),
+            "rank_p_vs_cemd1": self.rank_p,
             "bold": self.bold,
             "underline": self.underline,
         })
@@ -196,6 +201,7 @@ impl Table {
                     std: sample_std(&values),
                     values,
                     vs_baseline: None,
+                    rank_p: None,
                     bold: false,
                     underline: false,
                 });
@@ -209,6 +215,7 @@ impl Table {
                 if let Some((base, base_mean)) = &baseline {
                     if c.method != BASELINE {
                         c.vs_baseline = welch_t_test(&c.values, base);
+                        c.rank_p = super::stats::exact_rank_sum_p(&c.values, base);
                         c.underline = matches!((c.vs_baseline, c.mean, base_mean),
                             (Some(w), Some(m), Some(b)) if w.p < ALPHA && metric.better(m, *b));
                     }
@@ -259,13 +266,25 @@ impl Table {
                 .iter()
                 .filter(|c| c.method != BASELINE)
                 .map(|c| match c.vs_baseline {
-                    Some(w) => format!("{} (t = {:.2}, df = {:.1})", format_p(w.p), w.t, w.df),
+                    Some(w) => format!(
+                        "{} (t = {:.2}, df = {:.1}; rank-sum {})",
+                        format_p(w.p),
+                        w.t,
+                        w.df,
+                        c.rank_p.map_or("n/a".into(), format_p)
+                    ),
                     None if c.n() == 0 || base_n == 0 => "—".into(),
                     None => "n/a".into(),
                 })
                 .collect();
             let _ = writeln!(s, "| {task} | {} |", cells.join(" | "));
         }
+        let tests = self.cells.iter().filter(|c| c.vs_baseline.is_some()).count();
+        let _ = writeln!(
+            s,
+            "\n{tests} comparisons in this table, each at 0.05: about {:.1} would come out significant by chance alone.",
+            tests as f64 * 0.05
+        );
         s
     }
 }
@@ -347,7 +366,7 @@ pub fn render_report(results: &Results, tables: &[Table], figures: &[Figure]) ->
             Metric::Return => {
                 s.push_str("## Table 1: final return\n\n");
                 s.push_str(&table.markdown());
-                s.push_str("\np-values against cemd1 (Welch's t-test, two-sided; `n/a`: fewer than 2 seeds on a side, or both sides without variance):\n\n");
+                s.push_str("\np-values against cemd1: Welch's t-test, two-sided (`n/a`: fewer than 2 seeds on a side, or both sides without variance), with the exact rank-sum test beside it (3 against 5 seeds cannot go below 0.036, 3 against 3 below 0.1):\n\n");
                 s.push_str(&table.p_value_markdown());
             }
             Metric::NormalizedReturn => {
@@ -596,6 +615,14 @@ mod tests {
         let w = c4.vs_baseline.unwrap();
         assert!(close(w.t, 12.24744871391589) && close(w.p, 0.0002552167494419268), "{w:?}");
         assert!(c4.bold && c4.underline);
+        // Fully separated 3 against 3: 2 of the 20 splits (scipy's mannwhitneyu, exact: 0.1).
+        assert_eq!(c4.rank_p, Some(0.1));
+        assert!(
+            ret.p_value_markdown().contains("0.000 (t = 12.25, df = 4.0; rank-sum 0.100)")
+                || ret.p_value_markdown().contains("2.6e-4 (t = 12.25, df = 4.0; rank-sum 0.100)"),
+            "{}",
+            ret.p_value_markdown()
+        );
         let td3 = ret.cell("hopper", "td3").unwrap();
         assert_eq!((td3.n(), td3.mean, td3.std, td3.vs_baseline), (1, Some(50.0), None, None));
         assert!(!td3.bold && !td3.underline);

@@ -398,7 +398,7 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
                 "Evaluation return (`eval_return`) against env steps on {task}: the CEMD variants (left) \
                  and CEMD-4 against the baselines (right, where any has run), on one y range; {BAND}. \
                  Dashed: the demonstrations' mean return; dotted: the untrained actor's return (grey; the \
-                 runs' evaluations before their first update) and BC-full's final return (its colour). Methods that \
+                 runs' evaluations before they began to learn) and BC-full's final return (its colour). Methods that \
                  take no env step (BC) have no curve here: their final return is in Table 1."
             ),
         });
@@ -600,9 +600,9 @@ mod tests {
 
     #[test]
     fn return_panels_show_the_untrained_actor_and_bc_full_beside_the_expert() {
-        // cemd1 evaluates 0.5 and 1.5 before its first update (untrained: 1.0), then learns.
+        // cemd1 evaluates 0.5 and 1.5 before it learns (untrained: 1.0), then learns.
         let mut cemd1 = run("cemd1", &[(5000.0, 0.5), (10000.0, 1.5), (15000.0, 9.0)]);
-        cemd1.metrics.insert("updates".into(), vec![(5000.0, 0.0), (10000.0, 0.0), (15000.0, 50.0)]);
+        cemd1.metrics.insert("updates".into(), vec![(5000.0, 0.0), (10000.0, 0.0), (15000.0, 5000.0)]);
         let mut bc_full = run("bc-full", &[(0.0, 1.0)]);
         bc_full.summary.as_mut().unwrap().final_return = Some(1.8);
         let results = results_of(vec![cemd1, bc_full]);

@@ -200,18 +200,30 @@ impl Run {
         self.metrics.get(column).map(Vec::as_slice).unwrap_or(&[])
     }
 
-    /// The mean return of its evaluations made before its first update (the untrained actor: TD3's
-    /// start steps leave several), `None` where it has none.
+    /// The mean return of its evaluations made before it began to learn (the untrained actor:
+    /// TD3's start steps leave several; [`before_learning`]), `None` where it has none.
     pub fn untrained_return(&self) -> Option<f64> {
-        let updates = self.series("updates");
-        let before_learning: Vec<f64> = self
+        let returns: Vec<f64> = self
             .series("eval_return")
             .iter()
-            .filter(|(x, _)| updates.iter().any(|(ux, u)| ux == x && *u == 0.0))
+            .filter(|&&(x, _)| self.before_learning(x))
             .map(|&(_, r)| r)
             .collect();
-        stats::mean(&before_learning)
+        stats::mean(&returns)
     }
+
+    /// Whether its metrics row at env step `x` came before it began to learn ([`before_learning`]).
+    pub fn before_learning(&self, x: f64) -> bool {
+        self.series("updates").iter().any(|&(ux, u)| ux == x && before_learning(x, u))
+    }
+}
+
+/// Whether a row at `env_steps` with `updates` made comes from the start steps: fewer than one
+/// update per 100 env steps. Once learning, TD3 makes about one per env step; during the start
+/// steps some runs log a handful (halfcheetah's paper-lite runs: 1-4 by 25k), which barely
+/// move the initial actor. BC (env step 0, updates counted) is never before learning.
+pub fn before_learning(env_steps: f64, updates: f64) -> bool {
+    updates * 100.0 < env_steps
 }
 
 /// Everything under DIR.

@@ -58,12 +58,10 @@ impl Course {
         let by_updates = run.eval_return_by_updates.as_slice();
         let x_is_updates = all_at_one_step && by_updates.len() == by_steps.len();
         let evals = if x_is_updates { by_updates } else { by_steps };
-        // From the first update on: during the start steps the actions are uniform-random, so a
+        // Once it learns (`super::before_learning`): during the start steps the actions are uniform-random, so a
         // reward there says where random actions land, not that the learner has anything to climb.
-        let updates = run.series("updates");
-        let learning = |x: f64| updates.iter().any(|&(ux, u)| ux == x && u > 0.0);
         let medians: Vec<(f64, f64)> =
-            run.series("reward_p50").iter().copied().filter(|&(x, _)| learning(x)).collect();
+            run.series("reward_p50").iter().copied().filter(|&(x, _)| !run.before_learning(x)).collect();
         let rg = run.series("eval_rg_minus_rub");
         Course {
             task: s.task.clone(),
@@ -151,7 +149,7 @@ pub fn markdown(courses: &[Course]) -> String {
          final policy's. **Best evaluation**: the highest `eval_return` during training and the env step \
          of its evaluation (in updates for BC, which takes no env step). **Reward signal**: the env step \
          from which the per-step EMD reward's median (`reward_p50`) first reached {SIGNAL_MEDIAN:.0e}, \
-         and its largest median, both from the run's first update on (the start steps' uniform-random \
+         and its largest median, both once the run learns (not in the start steps, whose uniform-random \
          actions are not the learner's signal; `—`: the method logs no EMD reward). **Largest r_g − r_gUB**: over the \
          run's evaluations; Figure 2's bound makes it never positive, so a positive one is in bold with \
          its count. **Cost**: training's wall time and mean updates/s, as the machine was then (most runs shared it with another run or a build)."

@@ -36,7 +36,7 @@ pub enum Metric {
     /// `final_return` / the task's expert return (mean of its runs' `expert_return`).
     NormalizedReturn,
     /// D4RL's score: `(final_return - U) / (E - U)`, E the expert return as above and U the task's
-    /// untrained return (mean of its runs' evaluations made before their first update), so 0 is
+    /// untrained return (mean of its runs' evaluations made before they began to learn), so 0 is
     /// doing what an untrained actor does and 1 the expert.
     FlooredReturn,
     /// `final_emd` (lower is better).
@@ -332,6 +332,15 @@ pub fn format_p(p: f64) -> String {
     }
 }
 
+/// `task level` per task, `task none (why)` where it has none.
+fn levels_text(levels: &BTreeMap<String, Option<f64>>, why_none: &str) -> String {
+    let each = levels.iter().map(|(t, v)| match v {
+        Some(v) => format!("{t} {v:.1}"),
+        None => format!("{t} none ({why_none})"),
+    });
+    each.collect::<Vec<_>>().join(", ")
+}
+
 fn steps_or_dash(x: Option<f64>) -> String {
     x.map_or("—".into(), cemd_learner::plots::format_steps)
 }
@@ -372,18 +381,10 @@ pub fn render_report(results: &Results, tables: &[Table], figures: &[Figure]) ->
             Metric::NormalizedReturn => {
                 s.push_str("\n### Table 1b: normalised return (final return / expert return)\n\n");
                 s.push_str("The expert return of a task is the mean `expert_return` (the demonstrations' mean return) over its finished runs: ");
-                let levels: Vec<String> = table
-                    .expert
-                    .iter()
-                    .map(|(t, e)| match e {
-                        Some(e) => format!("{t} {e:.1}"),
-                        None => format!("{t} none (no positive expert_return)"),
-                    })
-                    .collect();
                 let _ = writeln!(
                     s,
                     "{}. Its p-values are those of Table 1 (the same runs, scaled per task).\n",
-                    levels.join(", ")
+                    levels_text(&table.expert, "no positive expert_return")
                 );
                 s.push_str(&table.markdown());
             }
@@ -392,18 +393,14 @@ pub fn render_report(results: &Results, tables: &[Table], figures: &[Figure]) ->
                 s.push_str(
                     "D4RL's score: 0 is what the untrained actor does, 1 the expert, below 0 worse than \
                             doing nothing. R_untrained of a task is the mean over its runs of each run's \
-                            evaluations before its first update (the initial actor; TD3's start steps leave \
-                            several): ",
+                            evaluations before it began to learn (the initial actor, during TD3's start \
+                            steps: fewer than one update per 100 env steps): ",
                 );
-                let levels: Vec<String> = table
-                    .untrained
-                    .iter()
-                    .map(|(t, u)| match u {
-                        Some(u) => format!("{t} {u:.1}"),
-                        None => format!("{t} none (no run evaluated before its first update)"),
-                    })
-                    .collect();
-                let _ = writeln!(s, "{}. Its p-values are those of Table 1.\n", levels.join(", "));
+                let _ = writeln!(
+                    s,
+                    "{}. Its p-values are those of Table 1.\n",
+                    levels_text(&table.untrained, "no run evaluated before it began to learn")
+                );
                 s.push_str(&table.markdown());
             }
             Metric::Emd => {
@@ -563,8 +560,9 @@ mod tests {
             eval_return_by_updates: Vec::new(),
         };
         // cemd1: untrained at 5k and 10k (10, 30: mean 20), learning from 15k; cemd4: 40 at 5k.
-        let a = run("cemd1", 230.0, &[(5000.0, 0.0, 10.0), (10000.0, 0.0, 30.0), (15000.0, 100.0, 500.0)]);
-        let b = run("cemd4", 30.0, &[(5000.0, 0.0, 40.0), (10000.0, 50.0, 60.0)]);
+        // cemd1 logs 2 updates at 10k, as halfcheetah's start steps do: still the untrained actor.
+        let a = run("cemd1", 230.0, &[(5000.0, 0.0, 10.0), (10000.0, 2.0, 30.0), (15000.0, 5000.0, 500.0)]);
+        let b = run("cemd4", 30.0, &[(5000.0, 0.0, 40.0), (10000.0, 5000.0, 60.0)]);
         assert_eq!((a.untrained_return(), b.untrained_return()), (Some(20.0), Some(40.0)));
         let results = Results { dir: "r".into(), runs: vec![a, b] };
         let floored = Table::build(Metric::FlooredReturn, &results);

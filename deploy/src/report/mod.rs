@@ -220,8 +220,10 @@ impl Run {
 
 /// Whether a row at `env_steps` with `updates` made comes from the start steps: fewer than one
 /// update per 100 env steps. Once learning, TD3 makes about one per env step; during the start
-/// steps some runs log a handful (halfcheetah's paper-lite runs: 1-4 by 25k), which barely
-/// move the initial actor. BC (env step 0, updates counted) is never before learning.
+/// steps some runs log a handful (halfcheetah's: 1-4 by 25k, because its slow evaluations fall
+/// behind the actor, which passes the start steps while they are still due, and the loop makes
+/// one update between overdue evaluations), which barely move the initial actor. BC (env step 0,
+/// updates counted) is never before learning.
 pub fn before_learning(env_steps: f64, updates: f64) -> bool {
     updates * 100.0 < env_steps
 }

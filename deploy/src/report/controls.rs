@@ -66,10 +66,8 @@ pub fn markdown(results: &Results, pairs: &[Pair]) -> String {
     );
     md.push_str("| task | method | seeds | run | control | difference per seed | mean difference | Welch p | rank-sum p | control from |\n");
     md.push_str("|---|---|---|---|---|---|---|---|---|---|\n");
-    let mut keys: Vec<(&str, &str)> = pairs.iter().map(|p| (p.task.as_str(), p.method.as_str())).collect();
-    keys.dedup();
-    keys.sort();
-    keys.dedup();
+    let keys: std::collections::BTreeSet<(&str, &str)> =
+        pairs.iter().map(|p| (p.task.as_str(), p.method.as_str())).collect();
     for (task, method) in keys {
         let group: Vec<&Pair> = pairs.iter().filter(|p| p.task == task && p.method == method).collect();
         let runs: Vec<f64> = group.iter().map(|p| p.run).collect();
@@ -79,9 +77,7 @@ pub fn markdown(results: &Results, pairs: &[Pair]) -> String {
         let seeds = group.iter().map(|p| p.seed.to_string()).collect::<Vec<_>>().join(", ");
         let welch = welch_t_test(&runs, &controls).map_or("n/a".to_string(), |w| format_p(w.p));
         let rank = exact_rank_sum_p(&runs, &controls).map_or("n/a".to_string(), format_p);
-        let mut dirs: Vec<&str> = group.iter().map(|p| p.control_dir.as_str()).collect();
-        dirs.sort();
-        dirs.dedup();
+        let dirs: std::collections::BTreeSet<&str> = group.iter().map(|p| p.control_dir.as_str()).collect();
         let _ = writeln!(
             md,
             "| {task} | {method} | {seeds} | {} | {} | {} | {:+.2} | {welch} | {rank} | {} |",
@@ -89,7 +85,7 @@ pub fn markdown(results: &Results, pairs: &[Pair]) -> String {
             list(&controls),
             diffs.iter().map(|x| format!("{x:+.2}")).collect::<Vec<_>>().join(", "),
             mean(&diffs).unwrap_or(f64::NAN),
-            dirs.join(", ")
+            dirs.into_iter().collect::<Vec<_>>().join(", ")
         );
     }
     md

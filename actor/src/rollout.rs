@@ -5,7 +5,7 @@ use cemd_proto::messages::{StreamId, TransitionBatch};
 use cemd_proto::policy::{PolicyError, PolicyNet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
+use rand_distr::{Distribution, Normal, StandardNormal};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -31,6 +31,7 @@ pub struct RolloutConfig {
     /// Environments stepped by one process (K).
     pub num_envs: usize,
     /// Exploration noise: Gaussian with this standard deviation, times the action bound (TD3: 0.1).
+    /// A SAC policy samples its own distribution instead whenever this is above 0.
     pub exploration_noise: f32,
     /// Most steps per published batch; an episode's last batch may be shorter.
     pub batch_steps: usize,
@@ -148,7 +149,8 @@ impl EpisodeAdder {
     }
 }
 
-/// The action a policy takes, plus exploration noise, clipped to the bounds; uniform random without one.
+/// The action a policy takes, plus exploration noise (a SAC policy: a sample of its own
+/// distribution), clipped to the bounds; uniform random without a policy.
 pub fn select_action(
     spec: &EnvSpec,
     policy: Option<&PolicyNet>,
@@ -161,6 +163,14 @@ pub fn select_action(
         None => {
             for (i, a) in out.iter_mut().enumerate() {
                 *a = rng.random_range(spec.action_low[i]..=spec.action_high[i]);
+            }
+        }
+        // A SAC policy explores by sampling its own distribution (`noise` > 0 only switches it on).
+        Some(net) if net.is_stochastic() && noise > 0.0 => {
+            let eps: Vec<f32> = (0..out.len()).map(|_| StandardNormal.sample(rng)).collect();
+            net.sample(obs, &eps, out)?;
+            for (i, a) in out.iter_mut().enumerate() {
+                *a = a.clamp(spec.action_low[i], spec.action_high[i]);
             }
         }
         Some(net) => {
@@ -334,5 +344,53 @@ impl Rollout {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cemd_proto::action_bounds::ActionBox;
+    use cemd_proto::policy::{PolicyKind, PolicySpec, TanhGaussian};
+
+    /// A SAC policy of the task's shape with fixed weights and a wide std.
+    fn gaussian_policy(spec: &EnvSpec) -> PolicyNet {
+        let bounds = ActionBox::new(spec.action_low.clone(), spec.action_high.clone()).unwrap();
+        let head = TanhGaussian { log_std_min: -1.0, log_std_max: 0.5 };
+        let shape =
+            PolicySpec::with_box(spec.obs_dim, vec![3], &bounds).with_kind(PolicyKind::TanhGaussian(head));
+        let layers = shape
+            .layer_dims()
+            .iter()
+            .map(|&(i, o)| ((0..i * o).map(|k| (k % 5) as f32 * 0.1 - 0.2).collect(), vec![0.05; o]))
+            .collect();
+        PolicyNet::from_layers(shape, layers).unwrap()
+    }
+
+    #[test]
+    fn a_sac_policy_explores_by_sampling_and_evaluates_on_its_mean() {
+        let env = envs::make("hopper").unwrap();
+        let spec = env.spec().clone();
+        let net = gaussian_policy(&spec);
+        let obs = vec![0.3; spec.obs_dim];
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut mean = vec![0.0; spec.act_dim];
+        net.act(&obs, &mut mean).unwrap();
+        let mut greedy = vec![0.0; spec.act_dim];
+        select_action(&spec, Some(&net), 0.0, &obs, &mut rng, &mut greedy).unwrap();
+        assert_eq!(greedy, mean, "no exploration: the squashed mean");
+        let mut samples = Vec::new();
+        for _ in 0..200 {
+            let mut a = vec![0.0; spec.act_dim];
+            select_action(&spec, Some(&net), 0.1, &obs, &mut rng, &mut a).unwrap();
+            for (i, v) in a.iter().enumerate() {
+                assert!((spec.action_low[i]..=spec.action_high[i]).contains(v), "dim {i}: {v}");
+            }
+            samples.push(a);
+        }
+        // The samples spread around the mean by the policy's own std (at least e^-1 before the
+        // squash), not by the 0.1 of TD3's exploration noise.
+        let spread = samples.iter().map(|a| (a[0] - mean[0]).powi(2)).sum::<f32>() / 200.0;
+        assert!(spread.sqrt() > 0.2, "sampled actions spread {} around the mean", spread.sqrt());
     }
 }

@@ -37,7 +37,19 @@ struct CheckpointState {
     /// DAC's discriminator Adam step (absent for every other method).
     #[serde(default)]
     dac_adam_step: Option<u64>,
+    /// SAC's temperature and its Adam state (absent for TD3).
+    #[serde(default)]
+    temperature: Option<TemperatureState>,
     rng: ChaCha8Rng,
+}
+
+/// SAC's scalar parameter `log alpha` and its Adam moments (JSON numbers round-trip f32 exactly).
+#[derive(Serialize, Deserialize)]
+struct TemperatureState {
+    log_alpha: f32,
+    adam_step: u64,
+    m: f32,
+    v: f32,
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> LearnerError + '_ {
@@ -64,7 +76,11 @@ fn check_sizes(state: &CheckpointState, networks_bytes: usize) -> Result<(), Str
             .checked_mul(groups)
     };
     let cfg = &state.config;
-    let actor: Vec<usize> = [&[obs][..], &cfg.actor_hidden[..], &[act][..]].concat();
+    let actor_out = match cfg.algo {
+        crate::config::Algo::Td3 => act,
+        crate::config::Algo::Sac => act.saturating_mul(2),
+    };
+    let actor: Vec<usize> = [&[obs][..], &cfg.actor_hidden[..], &[actor_out][..]].concat();
     let critic = obs.checked_add(act).map(|input| [&[input][..], &cfg.critic_hidden[..], &[1][..]].concat());
     let bytes = params(&actor, 1)
         .zip(critic.and_then(|c| params(&c, 2)))
@@ -136,6 +152,12 @@ impl Learner {
             actor_adam_step: self.actor_opt.step,
             critic_adam_step: self.critic_opt.step,
             dac_adam_step: self.dac.as_ref().map(|d| d.adam.step),
+            temperature: self.temperature.as_ref().map(|t| TemperatureState {
+                log_alpha: t.log_alpha,
+                adam_step: t.step,
+                m: t.m,
+                v: t.v,
+            }),
             rng: self.rng.clone(),
         };
         let json = serde_json::to_vec_pretty(&state).map_err(|e| LearnerError::Checkpoint(e.to_string()))?;
@@ -222,6 +244,21 @@ impl Learner {
             dac.adam.step = state.dac_adam_step.ok_or_else(|| {
                 LearnerError::Checkpoint(format!("{}: no DAC discriminator state", state_path.display()))
             })?;
+        }
+        if let Some(temperature) = &mut learner.temperature {
+            let saved = state.temperature.as_ref().ok_or_else(|| {
+                LearnerError::Checkpoint(format!("{}: no SAC temperature state", state_path.display()))
+            })?;
+            if ![saved.log_alpha, saved.m, saved.v].iter().all(|v| v.is_finite()) {
+                return Err(LearnerError::Checkpoint(format!(
+                    "{}: the SAC temperature state is not finite",
+                    state_path.display()
+                )));
+            }
+            temperature.log_alpha = saved.log_alpha;
+            temperature.step = saved.adam_step;
+            temperature.m = saved.m;
+            temperature.v = saved.v;
         }
         learner.actor_opt.step = state.actor_adam_step;
         learner.critic_opt.step = state.critic_adam_step;

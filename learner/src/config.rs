@@ -71,6 +71,26 @@ impl Variant {
     }
 }
 
+/// The RL base the TD updates run on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// TD3 (Fujimoto et al. 2018): a deterministic actor, target policy smoothing, delayed updates.
+    #[default]
+    Td3,
+    /// Soft actor-critic (Haarnoja et al. 2018) with a learned temperature (`crate::sac`).
+    Sac,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Td3 => "td3",
+            Algo::Sac => "sac",
+        }
+    }
+}
+
 /// Which reward the TD targets use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
@@ -78,8 +98,8 @@ pub enum RewardSource {
     /// Imitation of the demonstrations, as the variant says: the EMD rewards `r_g` / `r_UB` of the
     /// reward server for a CEMD variant, the method's own rule for a baseline (`crate::methods`).
     Emd,
-    /// Plain TD3 on the environment's reward (for training experts): the variant is ignored and
-    /// both extra loss weights are zero.
+    /// Plain RL (TD3 or SAC, as `algo` says) on the environment's reward (for training experts):
+    /// the variant is ignored and both extra loss weights are zero.
     Env,
 }
 
@@ -98,6 +118,8 @@ pub struct LossWeights {
 pub struct LearnerConfig {
     /// Seed of the learner's RNG (weight init, minibatch sampling, target-policy noise).
     pub seed: u64,
+    /// The RL base: `td3` (the paper's) or `sac` (its own settings in `sac`).
+    pub algo: Algo,
     /// Replay capacity in transitions.
     pub replay_capacity: usize,
     /// Minibatch size.
@@ -170,12 +192,15 @@ pub struct LearnerConfig {
     pub adril: crate::methods::adril::AdrilConfig,
     /// DAC (variant `dac`).
     pub dac: crate::methods::dac::DacConfig,
+    /// SAC (`algo = "sac"`).
+    pub sac: crate::sac::SacConfig,
 }
 
 impl Default for LearnerConfig {
     fn default() -> Self {
         Self {
             seed: 0,
+            algo: Algo::Td3,
             replay_capacity: 1_000_000,
             batch_size: 256,
             actor_hidden: vec![256, 256],
@@ -205,6 +230,7 @@ impl Default for LearnerConfig {
             bc: Default::default(),
             adril: Default::default(),
             dac: Default::default(),
+            sac: Default::default(),
         }
     }
 }
@@ -242,10 +268,10 @@ impl LearnerConfig {
         }
     }
 
-    /// The name of what this config trains: `td3` on the env's reward, else the variant's name.
+    /// The name of what this config trains: `td3` or `sac` on the env's reward, else the variant's.
     pub fn method_name(&self) -> &'static str {
         match self.reward_source {
-            RewardSource::Env => "td3",
+            RewardSource::Env => self.algo.name(),
             RewardSource::Emd => self.variant.name(),
         }
     }
@@ -362,6 +388,15 @@ impl LearnerConfig {
         }
         if self.td_n_step == 0 {
             return bad("td_n_step must be at least 1".into());
+        }
+        if self.algo == Algo::Sac {
+            if self.reward_source == RewardSource::Emd && self.variant.is_offline() {
+                return bad(format!(
+                    "`{}` trains no RL base: algo = \"sac\" does not apply",
+                    self.variant.name()
+                ));
+            }
+            self.sac.validate().map_err(ConfigError::Invalid)?;
         }
         if self.td_n_step > 1 {
             if !matches!(crate::methods::Method::of(self), crate::methods::Method::Replay { .. }) {

@@ -1,17 +1,20 @@
-//! The learner: TD3 (sfujim's design) with the CEMD critic loss, over hand-written candle passes.
+//! The learner: TD3 (sfujim's design) or SAC ([`crate::sac`]) with the CEMD critic loss, over
+//! hand-written candle passes.
 //!
 //! One [`Learner::update`] is one critic step on a minibatch drawn by the config's method
-//! ([`crate::methods`]: uniform replay for CEMD); every `policy_delay`-th update also makes the actor
-//! step and the Polyak target updates. BC's update is one regression step of the actor instead.
+//! ([`crate::methods`]: uniform replay for CEMD); with TD3 every `policy_delay`-th update also makes
+//! the actor step and the Polyak target updates, with SAC every update makes the actor and
+//! temperature steps and moves the target critics. BC's update is one regression step of the actor
+//! instead.
 
 use candle_core::{Device, Tensor};
 use cemd_proto::action_bounds::ActionBox;
-use cemd_proto::policy::{PolicyNet, PolicySpec};
+use cemd_proto::policy::{PolicyKind, PolicyNet, PolicySpec};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use crate::config::{ConfigError, LearnerConfig, LossWeights};
+use crate::config::{Algo, ConfigError, LearnerConfig, LossWeights};
 use crate::guard::{Blowup, StepGuard};
 use crate::kernels::{to_host, Activation, AdamHyper, AdamStep, Polyak};
 use crate::loss::{critic_loss, CriticTerms, Targets};
@@ -21,6 +24,7 @@ use crate::methods::{bc, Method, Objective};
 use crate::metrics::{MetricsWindow, UpdateMetrics};
 use crate::mlp::{ones_row, Grads, MlpGroup};
 use crate::replay::{Batch, ReplayBuffer};
+use crate::sac::{self, Temperature};
 use crate::LearnerError;
 
 /// Adam state over the parameters of one network group (moments as flat host buffers).
@@ -106,6 +110,8 @@ pub struct Learner {
     expert_data: Option<ExpertTransitions>,
     /// DAC's discriminator and its optimiser.
     pub(crate) dac: Option<Dac>,
+    /// SAC's temperature (`algo = "sac"`); its actor is a tanh-Gaussian head.
+    pub(crate) temperature: Option<Temperature>,
     /// A row of ones for bias gradients; preallocated.
     ones: Tensor,
     /// Reused host buffers.
@@ -150,12 +156,13 @@ impl Learner {
             d.push(output);
             d
         };
-        let actor = MlpGroup::new(
-            &mut rng,
-            1,
-            &dims(net_obs_dim, &cfg.actor_hidden, act_dim),
-            Activation::tanh_onto(&bounds),
-        )?;
+        // TD3's actor ends in the box's tanh; SAC's gives a mean and a raw log std per dimension.
+        let (actor_out, actor_activation) = match cfg.algo {
+            Algo::Td3 => (act_dim, Activation::tanh_onto(&bounds)),
+            Algo::Sac => (2 * act_dim, Activation::Identity),
+        };
+        let actor =
+            MlpGroup::new(&mut rng, 1, &dims(net_obs_dim, &cfg.actor_hidden, actor_out), actor_activation)?;
         let critic = MlpGroup::new(
             &mut rng,
             2,
@@ -169,6 +176,8 @@ impl Learner {
             }
             _ => None,
         };
+        let temperature = (cfg.algo == Algo::Sac)
+            .then(|| Temperature::new(&cfg.sac, act_dim, (cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps)));
         let ones = ones_row((2 * cfg.batch_size).max(cfg.bc.batch_size).max(1))?;
         // BC trains the actor alone, at its own learning rate.
         let actor_lr = if method == Method::Bc { cfg.bc.lr } else { cfg.actor_lr };
@@ -194,6 +203,7 @@ impl Learner {
             method,
             expert_data: None,
             dac,
+            temperature,
             ones,
             batch: Batch::default(),
             scratch: Scratch::default(),
@@ -230,6 +240,11 @@ impl Learner {
 
     pub fn act_dim(&self) -> usize {
         self.act_dim
+    }
+
+    #[cfg(test)]
+    pub(crate) fn bounds_for_tests(&self) -> ActionBox {
+        self.bounds.clone()
     }
 
     /// The method this learner runs.
@@ -340,13 +355,17 @@ impl Learner {
         self.num_updates += 1;
         self.window.add_critic(&terms);
         let mut actor_skipped = None;
-        if self.num_updates.is_multiple_of(self.cfg.policy_delay) {
+        // SAC: an actor step and the critics' Polyak step every update, and no target actor.
+        let sac = self.temperature.is_some();
+        if sac || self.num_updates.is_multiple_of(self.cfg.policy_delay) {
             match self.actor_step(batch)? {
                 Ok(actor_loss) => self.window.add_actor(actor_loss),
                 Err(blowup) => actor_skipped = Some(blowup),
             }
             polyak(&self.critic_target, &self.critic, self.cfg.tau)?;
-            polyak(&self.actor_target, &self.actor, self.cfg.tau)?;
+            if !sac {
+                polyak(&self.actor_target, &self.actor, self.cfg.tau)?;
+            }
         }
         match actor_skipped {
             Some(blowup) => self.skipped(blowup)?,
@@ -369,10 +388,11 @@ impl Learner {
         Ok(())
     }
 
-    /// The TD targets: `min(Q1', Q2')(s', pi'(s') + clipped noise)` for the one-step targets and, with
-    /// an n-step walk (the lower bound's, or `L_g`'s with `td_n_step`), at its bootstrap observations
-    /// (one stacked forward pass for both).
-    fn targets(&mut self, batch: &Batch) -> Result<Targets, LearnerError> {
+    /// The TD targets: `min(Q1', Q2')(s', pi'(s') + clipped noise)` for TD3, the soft value
+    /// `min(Q1', Q2')(s', a') - alpha log pi(a'|s')` with `a' ~ pi(s')` for SAC, at the one-step
+    /// successors and, with an n-step walk (the lower bound's, or `L_g`'s with `td_n_step`), at its
+    /// bootstrap observations (one stacked forward pass for both).
+    pub(crate) fn targets(&mut self, batch: &Batch) -> Result<Targets, LearnerError> {
         let (b, o, a) = (batch.size, self.net_obs_dim, self.act_dim);
         let with_walk = self.cfg.n_step_walk().is_some();
         let s = &mut self.scratch;
@@ -383,23 +403,38 @@ impl Learner {
         }
         let m = s.next_obs.len() / o;
         let next = Tensor::from_slice(&s.next_obs, (m, o), &Device::Cpu)?;
-        let next_action = to_host(self.actor_target.forward(&next)?.output())?;
+        let (next_action, log_prob) = match &self.temperature {
+            None => (self.smoothed_target_actions(&next)?, None),
+            Some(_) => {
+                let out = to_host(self.actor.forward(&next)?.output())?;
+                let sample = sac::sample(&self.cfg.sac.head(), &self.bounds, &out, &mut self.rng);
+                (sample.actions, Some(sample.log_prob))
+            }
+        };
+        let alpha = self.temperature.as_ref().map_or(0.0, Temperature::alpha);
 
-        // Per dimension (for a symmetric box `[-m, m]`: TD3's noise times m, clamped to +-m).
+        let s = &mut self.scratch;
         s.next_obs_action.clear();
         for (j, (row, act)) in s.next_obs.chunks_exact(o).zip(next_action.chunks_exact(a)).enumerate() {
             s.next_obs_action.extend_from_slice(row);
             // DAC's `max(0, mask)`: the absorbing state is always followed by action 0.
-            let absorbing = batch.next_absorbing.get(j).copied().unwrap_or(false);
-            for (i, (&x, &(sigma, clip))) in act.iter().zip(&self.target_noise).enumerate() {
-                let noise: f32 = StandardNormal.sample(&mut self.rng);
-                let smoothed = self.bounds.clamp(i, x + (noise * sigma).clamp(-clip, clip));
-                s.next_obs_action.push(if absorbing { 0.0 } else { smoothed });
+            if batch.next_absorbing.get(j).copied().unwrap_or(false) {
+                s.next_obs_action.extend(std::iter::repeat_n(0.0, a));
+            } else {
+                s.next_obs_action.extend_from_slice(act);
             }
         }
         let next_sa = Tensor::from_slice(&s.next_obs_action, (m, o + a), &Device::Cpu)?;
         let q_next = to_host(self.critic_target.forward(&next_sa)?.output())?;
-        let min_q: Vec<f32> = (0..m).map(|j| q_next[j].min(q_next[m + j])).collect();
+        let mut min_q: Vec<f32> = (0..m).map(|j| q_next[j].min(q_next[m + j])).collect();
+        if let Some(log_prob) = log_prob {
+            for (j, (q, lp)) in min_q.iter_mut().zip(log_prob).enumerate() {
+                // The absorbing state's action is fixed: no entropy to pay for.
+                if !batch.next_absorbing.get(j).copied().unwrap_or(false) {
+                    *q -= alpha * lp;
+                }
+            }
+        }
 
         let gamma = self.cfg.gamma;
         let one_step =
@@ -412,6 +447,19 @@ impl Learner {
             y_ub: (self.weights.lambda_ub > 0.0).then(|| one_step(&batch.r_ub)),
             y_lb: (self.weights.lambda_lb > 0.0).then(n_step),
         })
+    }
+
+    /// TD3's target actions: the target actor's, plus clipped smoothing noise per dimension (for a
+    /// symmetric box `[-m, m]`: TD3's noise times m), clamped to the box.
+    fn smoothed_target_actions(&mut self, next: &Tensor) -> Result<Vec<f32>, LearnerError> {
+        let mut actions = to_host(self.actor_target.forward(next)?.output())?;
+        for row in actions.chunks_exact_mut(self.act_dim) {
+            for (i, (x, &(sigma, clip))) in row.iter_mut().zip(&self.target_noise).enumerate() {
+                let noise: f32 = StandardNormal.sample(&mut self.rng);
+                *x = self.bounds.clamp(i, *x + (noise * sigma).clamp(-clip, clip));
+            }
+        }
+        Ok(actions)
     }
 
     /// The critic step, unless the guard refuses its loss or gradient (then nothing changes).
@@ -446,8 +494,25 @@ impl Learner {
                 }
             }
         }
+        let mut mean_log_prob = None;
         let computed = if obs.is_empty() {
             None
+        } else if let Some(temperature) = &self.temperature {
+            let step = sac::actor_gradients(
+                &self.actor,
+                &self.critic,
+                &self.cfg.sac.head(),
+                &self.bounds,
+                &obs,
+                o,
+                temperature.alpha(),
+                &self.ones,
+                &mut self.rng,
+            );
+            Some(step.map(|step| {
+                mean_log_prob = Some(step.mean_log_prob);
+                (step.loss, step.grads)
+            }))
         } else {
             Some(actor_gradients(
                 &self.actor,
@@ -463,6 +528,11 @@ impl Learner {
         let (loss, mut grads) = computed?;
         if let Err(blowup) = self.guard().check("actor", loss, &grads)? {
             return Ok(Err(blowup));
+        }
+        if let (Some(temperature), Some(mean_log_prob)) = (&mut self.temperature, mean_log_prob) {
+            // The temperature follows the entropy of the samples the actor step was taken on.
+            temperature.update(mean_log_prob);
+            self.window.add_entropy(-mean_log_prob, temperature.alpha());
         }
         if let Some(dac) = &self.dac {
             // DAC's schedule: the actor's learning rate halves every so many updates, its gradient
@@ -486,7 +556,15 @@ impl Learner {
             )));
         }
         let x = Tensor::from_vec(self.net_input(obs), (1, self.net_obs_dim), &Device::Cpu)?;
-        Ok(to_host(self.actor.forward(&x)?.output())?)
+        Ok(self.deterministic(to_host(self.actor.forward(&x)?.output())?))
+    }
+
+    /// The deterministic actions of the actor's raw outputs: TD3's as they are, SAC's squashed means.
+    fn deterministic(&self, out: Vec<f32>) -> Vec<f32> {
+        match self.cfg.algo {
+            Algo::Td3 => out,
+            Algo::Sac => sac::mean_actions(&self.bounds, &out),
+        }
     }
 
     /// Observation rows as the networks see them: DAC's indicator (0: a real state) appended.
@@ -524,7 +602,7 @@ impl Learner {
     /// BC error: MSE between `policy(s_expert)` and `a_expert` (paper Fig. 3).
     pub fn bc_error(&self) -> Result<Option<f32>, LearnerError> {
         let Some(expert) = &self.expert else { return Ok(None) };
-        let pi = to_host(self.actor.forward(&expert.obs)?.output())?;
+        let pi = self.deterministic(to_host(self.actor.forward(&expert.obs)?.output())?);
         let se: f32 = pi.iter().zip(&expert.actions).map(|(p, a)| (p - a) * (p - a)).sum();
         Ok(Some(se / pi.len() as f32))
     }
@@ -537,7 +615,12 @@ impl Learner {
 
     /// The actor as a proto policy network.
     pub fn policy(&self) -> Result<PolicyNet, LearnerError> {
-        let spec = PolicySpec::with_box(self.obs_dim, self.cfg.actor_hidden.clone(), &self.bounds);
+        let kind = match self.cfg.algo {
+            Algo::Td3 => PolicyKind::Deterministic,
+            Algo::Sac => PolicyKind::TanhGaussian(self.cfg.sac.head()),
+        };
+        let spec =
+            PolicySpec::with_box(self.obs_dim, self.cfg.actor_hidden.clone(), &self.bounds).with_kind(kind);
         // The exported policy sees real states only: DAC's indicator input (always 0 there) and its
         // weights are left out.
         let layers = self

@@ -7,7 +7,8 @@
 //! - [`mlp`]: the actor / twin-critic MLPs with hand-written forward and backward passes.
 //! - [`kernels`]: fused CPU kernels (bias + activation, in-place Adam and Polyak updates).
 //! - [`matmul`]: the AVX-512 batched matmul the passes run on (candle's matmul elsewhere).
-//! - [`learner`]: [`Learner`], one TD3 update at a time.
+//! - [`learner`]: [`Learner`], one TD3 (or SAC) update at a time.
+//! - [`sac`]: soft actor-critic, the second RL base: the tanh-Gaussian actor and the temperature.
 //! - [`guard`]: the check that keeps a non-finite or exploding step off the weights.
 //! - [`metrics`]: per-window averages ([`UpdateMetrics`]).
 //! - [`checkpoint`]: the learner's save / load; [`resume`]: a whole service run's (replay and
@@ -38,11 +39,12 @@ pub mod rate_limiter;
 pub mod replay;
 pub mod resume;
 pub mod run_dir;
+pub mod sac;
 pub mod service;
 pub mod start_steps;
 pub mod tensorboard;
 
-pub use config::{LearnerConfig, LossWeights, RewardSource, Variant};
+pub use config::{Algo, LearnerConfig, LossWeights, RewardSource, Variant};
 pub use learner::Learner;
 pub use metrics::UpdateMetrics;
 pub use replay::{ReplayBuffer, ReplayError, Transition};

@@ -28,6 +28,10 @@ pub struct UpdateMetrics {
     pub lb_gap: Option<f32>,
     /// MSE between `policy(s_expert)` and `a_expert`, at the end of the window (when demos are set).
     pub bc_error: Option<f32>,
+    /// SAC: the policy's entropy `-mean log pi` over the window's actor steps.
+    pub entropy: Option<f32>,
+    /// SAC: the temperature `alpha` at the end of the window.
+    pub temperature: Option<f32>,
 }
 
 /// Running sums of the current window.
@@ -42,6 +46,9 @@ pub(crate) struct MetricsWindow {
     mean_q: f64,
     lb_gap: f64,
     actor_loss: f64,
+    entropy: f64,
+    entropy_steps: u64,
+    temperature: Option<f32>,
 }
 
 impl MetricsWindow {
@@ -60,6 +67,13 @@ impl MetricsWindow {
         self.actor_loss += loss as f64;
     }
 
+    /// SAC: one actor step's entropy and the temperature after its step.
+    pub fn add_entropy(&mut self, entropy: f32, temperature: f32) {
+        self.entropy += entropy as f64;
+        self.entropy_steps += 1;
+        self.temperature = Some(temperature);
+    }
+
     /// The window's averages; the window starts afresh.
     pub fn take(&mut self, num_updates: u64, bc_error: Option<f32>, w: &LossWeights) -> UpdateMetrics {
         let n = self.critic_updates;
@@ -76,6 +90,8 @@ impl MetricsWindow {
             mean_q: avg(self.mean_q, n),
             lb_gap: avg(self.lb_gap, n).filter(|_| w.lambda_lb > 0.0),
             bc_error,
+            entropy: avg(self.entropy, self.entropy_steps),
+            temperature: self.temperature,
         };
         *self = Self::default();
         m

@@ -51,6 +51,9 @@ pub const COLUMNS: &[&str] = &[
     "skipped_updates",
     // The longest the learner waited for data in the row's window (`data_wait`), in seconds.
     "longest_data_wait_s",
+    // SAC: the policy's entropy (-mean log pi) and the temperature alpha.
+    "entropy",
+    "temperature",
 ];
 
 /// One log point: values by column name.

@@ -747,6 +747,8 @@ pub fn run(
                 ("mean_q", m.mean_q),
                 ("mean_lb_violation", m.lb_gap),
                 ("bc_error", m.bc_error),
+                ("entropy", m.entropy),
+                ("temperature", m.temperature),
             ];
             for (column, value) in optional {
                 if let Some(v) = value {

@@ -7,6 +7,7 @@
 //! - [`keys`]: every Zenoh key expression.
 //! - [`demos`]: the demonstrations file format (NPZ).
 //! - [`policy`]: the policy network's shape, its safetensors encoding and its forward pass.
+//! - [`tanh_gaussian`]: the tanh-Gaussian action head of a SAC policy (sampling, log density).
 //! - [`action_bounds`]: a task's per-dimension action box, where the policy's output is mapped.
 //! - [`config_file`]: reading component config files (TOML).
 //! - [`durable`]: files written atomically and durably (checkpoints, results).
@@ -22,4 +23,5 @@ pub mod keys;
 pub mod messages;
 pub mod plausible;
 pub mod policy;
+pub mod tanh_gaussian;
 pub mod wire;

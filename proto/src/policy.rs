@@ -16,6 +16,12 @@
 //! A policy with a symmetric box is written as version 1, byte for byte what builds before
 //! per-dimension boxes wrote and read; one with an offset box as version 2, which those builds
 //! refuse rather than run without its offset.
+//!
+//! Version 3 is a SAC policy ([`PolicyKind::TanhGaussian`], `crate::tanh_gaussian`): its last layer
+//! is `2 act_dim` wide (the means, then the raw log stds), `action_center` is always present, and
+//! `log_std_range` of shape `[2]` holds the head's `[log_std_min, log_std_max]`. Its deterministic
+//! action is the squashed mean; [`PolicyNet::sample`] draws from it. Builds before version 3 refuse
+//! it by its version (they cannot tell a mean from a log std).
 
 use std::collections::HashMap;
 
@@ -28,9 +34,36 @@ use crate::action_bounds::ActionBox;
 /// The metadata key that marks a cemd policy.
 pub const POLICY_FORMAT: &str = "cemd-policy";
 /// The newest encoding: this code reads it and version 1 (see the module doc for which it writes).
-pub const POLICY_FORMAT_VERSION: u32 = 2;
+pub const POLICY_FORMAT_VERSION: u32 = 3;
 /// The encoding of a policy whose action box is symmetric (no `action_center` tensor).
 const SYMMETRIC_FORMAT_VERSION: u32 = 1;
+/// The encoding of a deterministic policy with an offset box.
+const OFFSET_FORMAT_VERSION: u32 = 2;
+/// The encoding of a tanh-Gaussian (SAC) policy.
+const TANH_GAUSSIAN_FORMAT_VERSION: u32 = 3;
+
+pub use crate::tanh_gaussian::TanhGaussian;
+
+/// What the network's output is.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case", tag = "kind")]
+pub enum PolicyKind {
+    /// TD3's actor: one output per action dimension, `center + scale tanh(..)`.
+    #[default]
+    Deterministic,
+    /// SAC's actor: a mean and a raw log std per action dimension (`crate::tanh_gaussian`).
+    TanhGaussian(TanhGaussian),
+}
+
+impl PolicyKind {
+    /// Outputs of the last layer per action dimension.
+    pub fn outputs_per_action(&self) -> usize {
+        match self {
+            PolicyKind::Deterministic => 1,
+            PolicyKind::TanhGaussian(_) => 2,
+        }
+    }
+}
 
 /// Why policy bytes or a policy call were refused.
 #[derive(Debug, thiserror::Error)]
@@ -71,6 +104,9 @@ pub struct PolicySpec {
     pub action_scale: Vec<f32>,
     /// Per dimension, the action box's center (all 0 for a symmetric box).
     pub action_center: Vec<f32>,
+    /// Deterministic (TD3) or tanh-Gaussian (SAC).
+    #[serde(default)]
+    pub kind: PolicyKind,
 }
 
 impl PolicySpec {
@@ -82,6 +118,7 @@ impl PolicySpec {
             hidden: vec![256, 256],
             action_scale: vec![1.0; act_dim],
             action_center: vec![0.0; act_dim],
+            kind: PolicyKind::Deterministic,
         }
     }
 
@@ -93,7 +130,13 @@ impl PolicySpec {
             hidden,
             action_scale: bounds.half_range(),
             action_center: bounds.center(),
+            kind: PolicyKind::Deterministic,
         }
+    }
+
+    /// The same shape with another kind of output.
+    pub fn with_kind(self, kind: PolicyKind) -> Self {
+        Self { kind, ..self }
     }
 
     /// The box the output spans: `[center - scale, center + scale]` per dimension.
@@ -111,7 +154,7 @@ impl PolicySpec {
     pub fn layer_dims(&self) -> Vec<(usize, usize)> {
         let mut widths = vec![self.obs_dim];
         widths.extend(&self.hidden);
-        widths.push(self.act_dim);
+        widths.push(self.act_dim * self.kind.outputs_per_action());
         widths.windows(2).map(|w| (w[0], w[1])).collect()
     }
 
@@ -143,6 +186,9 @@ impl PolicySpec {
                 "action_center must be finite, got {:?}",
                 self.action_center
             )));
+        }
+        if let PolicyKind::TanhGaussian(head) = &self.kind {
+            head.validate().map_err(PolicyError::BadSpec)?;
         }
         Ok(())
     }
@@ -255,6 +301,59 @@ impl PolicyNet {
                 expected: spec.act_dim,
             });
         }
+        match spec.kind {
+            PolicyKind::Deterministic => self.head(obs, out),
+            PolicyKind::TanhGaussian(_) => {
+                let mut head = vec![0.0; 2 * spec.act_dim];
+                self.head(obs, &mut head);
+                out.copy_from_slice(&head[..spec.act_dim]);
+            }
+        }
+        // `tanh * scale + center`, in this order: with center 0 it is `tanh * scale` bit for bit.
+        for ((o, s), c) in out.iter_mut().zip(&spec.action_scale).zip(&spec.action_center) {
+            *o = o.tanh() * s + c;
+        }
+        Ok(())
+    }
+
+    /// Whether the policy is a distribution to sample from (SAC's) rather than one action.
+    pub fn is_stochastic(&self) -> bool {
+        matches!(self.spec.kind, PolicyKind::TanhGaussian(_))
+    }
+
+    /// A sample of a tanh-Gaussian policy for `obs`, from the standard-normal `noise` (one value
+    /// per action dimension): `center + scale tanh(mean + std noise)`. A deterministic policy has
+    /// nothing to sample and is refused.
+    pub fn sample(&self, obs: &[f32], noise: &[f32], out: &mut [f32]) -> Result<(), PolicyError> {
+        let spec = &self.spec;
+        let PolicyKind::TanhGaussian(gaussian) = spec.kind else {
+            return Err(PolicyError::BadSpec("a deterministic policy has no distribution to sample".into()));
+        };
+        if obs.len() != spec.obs_dim {
+            return Err(PolicyError::WrongLength {
+                what: "observation",
+                found: obs.len(),
+                expected: spec.obs_dim,
+            });
+        }
+        for (what, len) in [("action buffer", out.len()), ("noise", noise.len())] {
+            if len != spec.act_dim {
+                return Err(PolicyError::WrongLength { what, found: len, expected: spec.act_dim });
+            }
+        }
+        let a = spec.act_dim;
+        let mut head = vec![0.0; 2 * a];
+        self.head(obs, &mut head);
+        for (i, o) in out.iter_mut().enumerate() {
+            let d =
+                gaussian.squash(head[i], head[a + i], noise[i], spec.action_scale[i], spec.action_center[i]);
+            *o = d.action;
+        }
+        Ok(())
+    }
+
+    /// The last layer's raw output for `obs` (shapes checked by the caller).
+    fn head(&self, obs: &[f32], out: &mut [f32]) {
         let (last, hidden) = self.layers.split_last().expect("a validated spec has at least one layer");
         let mut x = obs.to_vec();
         for layer in hidden {
@@ -264,11 +363,6 @@ impl PolicyNet {
             x = h;
         }
         last.forward(&x, out);
-        // `tanh * scale + center`, in this order: with center 0 it is `tanh * scale` bit for bit.
-        for ((o, s), c) in out.iter_mut().zip(&spec.action_scale).zip(&spec.action_center) {
-            *o = o.tanh() * s + c;
-        }
-        Ok(())
     }
 
     /// Encodes the network and its broadcast `version` as safetensors bytes.
@@ -284,16 +378,25 @@ impl PolicyNet {
             owned.push((format!("layers.{i}.bias"), vec![layer.out_dim], f32_bytes(&layer.bias)));
         }
         owned.push(("max_action".into(), vec![self.spec.act_dim], f32_bytes(&self.spec.action_scale)));
-        let format_version = if self.spec.is_symmetric() {
-            SYMMETRIC_FORMAT_VERSION
-        } else {
+        let format_version = match self.spec.kind {
+            PolicyKind::Deterministic if self.spec.is_symmetric() => SYMMETRIC_FORMAT_VERSION,
+            PolicyKind::Deterministic => OFFSET_FORMAT_VERSION,
+            PolicyKind::TanhGaussian(head) => {
+                owned.push((
+                    "log_std_range".into(),
+                    vec![2],
+                    f32_bytes(&[head.log_std_min, head.log_std_max]),
+                ));
+                TANH_GAUSSIAN_FORMAT_VERSION
+            }
+        };
+        if format_version != SYMMETRIC_FORMAT_VERSION {
             owned.push((
                 "action_center".into(),
                 vec![self.spec.act_dim],
                 f32_bytes(&self.spec.action_center),
             ));
-            POLICY_FORMAT_VERSION
-        };
+        }
         let views: Vec<(String, TensorView<'_>)> = owned
             .iter()
             .map(|(name, shape, data)| {
@@ -326,7 +429,7 @@ impl PolicyNet {
         let tensors = SafeTensors::deserialize(bytes)?;
         let max_action = read_f32(&tensors, "max_action", 1)?;
         let act_dim = max_action.1[0];
-        // Version 1 has no center; version 2 must have one (and only it may).
+        // Version 1 has no center; versions 2 and 3 must have one.
         let action_center = match (header.format_version, tensors.tensor("action_center").is_ok()) {
             (SYMMETRIC_FORMAT_VERSION, false) => vec![0.0; act_dim],
             (SYMMETRIC_FORMAT_VERSION, true) => {
@@ -347,6 +450,24 @@ impl PolicyNet {
             }
         };
         // The layer count is the number of `layers.{i}.weight` tensors present.
+        let kind = if header.format_version == TANH_GAUSSIAN_FORMAT_VERSION {
+            let (range, shape) = read_f32(&tensors, "log_std_range", 1)?;
+            if shape != [2] {
+                return Err(PolicyError::WrongShape {
+                    name: "log_std_range".into(),
+                    found: shape,
+                    expected: "[2] (log_std_min, log_std_max)".into(),
+                });
+            }
+            PolicyKind::TanhGaussian(TanhGaussian { log_std_min: range[0], log_std_max: range[1] })
+        } else if tensors.tensor("log_std_range").is_ok() {
+            return Err(PolicyError::BadMetadata(format!(
+                "format version {} has no `log_std_range`, yet the file holds one",
+                header.format_version
+            )));
+        } else {
+            PolicyKind::Deterministic
+        };
         let n_layers = (0..).take_while(|i| tensors.tensor(&format!("layers.{i}.weight")).is_ok()).count();
         if n_layers == 0 {
             return Err(PolicyError::MissingTensor("layers.0.weight".into()));
@@ -371,11 +492,15 @@ impl PolicyNet {
             let (bias, _) = read_f32(&tensors, &format!("layers.{i}.bias"), 1)?;
             layers.push((weight, bias));
         }
-        if *widths.last().unwrap_or(&0) != act_dim {
+        let outputs = kind.outputs_per_action();
+        if *widths.last().unwrap_or(&0) != act_dim * outputs {
             return Err(PolicyError::WrongShape {
                 name: "max_action".into(),
                 found: vec![act_dim],
-                expected: format!("[{}] (the last layer's output width)", widths.last().unwrap_or(&0)),
+                expected: format!(
+                    "[{}] (the last layer's output width, over {outputs} outputs per action)",
+                    widths.last().unwrap_or(&0) / outputs
+                ),
             });
         }
         let spec = PolicySpec {
@@ -384,6 +509,7 @@ impl PolicyNet {
             hidden: widths[1..widths.len() - 1].to_vec(),
             action_scale: max_action.0,
             action_center,
+            kind,
         };
         Ok((Self::from_layers(spec, layers)?, version))
     }
@@ -433,6 +559,7 @@ mod tests {
             hidden: vec![4, 5],
             action_scale: vec![1.0, 2.5],
             action_center: vec![0.0; 2],
+            kind: PolicyKind::Deterministic,
         };
         net_of(spec)
     }
@@ -550,8 +677,8 @@ mod tests {
             vec![(POLICY_FORMAT, v)]
         }
         assert!(matches!(
-            err(tampered(&net, "x", None, &header(r#"{"format_version":3,"policy_version":1}"#))),
-            PolicyError::WrongFormatVersion { found: 3, expected: 2 }
+            err(tampered(&net, "x", None, &header(r#"{"format_version":4,"policy_version":1}"#))),
+            PolicyError::WrongFormatVersion { found: 4, expected: 3 }
         ));
         assert!(
             matches!(
@@ -635,5 +762,85 @@ mod tests {
             assert!(net.spec().action_center.iter().all(|&c| c == 0.0), "{task}");
             assert_eq!(net.to_safetensors(version), bytes, "{task}: re-encoded bytes differ");
         }
+    }
+
+    /// A SAC policy on the box `[0, 2] x [-3, 1]` with CleanRL's log-std range.
+    fn gaussian_net() -> PolicyNet {
+        let bounds = ActionBox::new(vec![0.0, -3.0], vec![2.0, 1.0]).unwrap();
+        let head = TanhGaussian { log_std_min: -5.0, log_std_max: 2.0 };
+        net_of(PolicySpec::with_box(3, vec![4], &bounds).with_kind(PolicyKind::TanhGaussian(head)))
+    }
+
+    /// The last layer's raw outputs by hand (ReLU hidden layers, f64).
+    fn raw_head(net: &PolicyNet, obs: &[f32]) -> Vec<f64> {
+        let mut x: Vec<f64> = obs.iter().map(|&v| v as f64).collect();
+        let n = net.layers().len();
+        for (li, layer) in net.layers().iter().enumerate() {
+            let mut y: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+            for (i, xi) in x.iter().enumerate() {
+                for (o, yo) in y.iter_mut().enumerate() {
+                    *yo += xi * layer.weight[i * layer.out_dim + o] as f64;
+                }
+            }
+            if li + 1 < n {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            x = y;
+        }
+        x
+    }
+
+    #[test]
+    fn a_tanh_gaussian_policy_acts_on_its_squashed_mean_and_samples_around_it() {
+        let net = gaussian_net();
+        assert!(net.is_stochastic() && !small_net().is_stochastic());
+        assert_eq!(net.layers().last().unwrap().out_dim, 4, "a mean and a raw log std per dimension");
+        let obs = [0.4, -0.9, 1.3];
+        let raw = raw_head(&net, &obs);
+        let (scale, center) = ([1.0f64, 2.0], [1.0f64, -1.0]);
+        let mut act = [0.0f32; 2];
+        net.act(&obs, &mut act).unwrap();
+        let noise = [0.7f32, -1.6];
+        let mut sampled = [0.0f32; 2];
+        net.sample(&obs, &noise, &mut sampled).unwrap();
+        for i in 0..2 {
+            let mean = center[i] + scale[i] * raw[i].tanh();
+            assert!((act[i] as f64 - mean).abs() < 1e-5, "dim {i}: {} against {mean}", act[i]);
+            let log_std = -5.0 + 3.5 * (raw[2 + i].tanh() + 1.0);
+            let u = raw[i] + log_std.exp() * noise[i] as f64;
+            let want = center[i] + scale[i] * u.tanh();
+            assert!((sampled[i] as f64 - want).abs() < 1e-5, "dim {i}: {} against {want}", sampled[i]);
+        }
+        let mut out = [0.0f32; 2];
+        assert!(matches!(
+            net.sample(&obs, &[0.0], &mut out),
+            Err(PolicyError::WrongLength { what: "noise", .. })
+        ));
+        assert!(matches!(small_net().sample(&obs, &[0.0; 2], &mut out), Err(PolicyError::BadSpec(_))));
+    }
+
+    const V3: &[(&str, &str)] = &[(POLICY_FORMAT, r#"{"format_version":3,"policy_version":1}"#)];
+
+    #[test]
+    fn a_tanh_gaussian_policy_is_written_as_version_3_and_reads_back_exactly() {
+        let net = gaussian_net();
+        let bytes = net.to_safetensors(9);
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        assert!(header.metadata().as_ref().unwrap()[POLICY_FORMAT].contains(r#""format_version":3"#));
+        let (back, version) = PolicyNet::from_safetensors(&bytes).unwrap();
+        assert_eq!((version, &back), (9, &net));
+        assert_eq!(back.to_safetensors(9), bytes);
+        // Without its range, or with a layer as wide as a deterministic policy's, it is refused.
+        assert!(matches!(
+            PolicyNet::from_safetensors(&tampered(&net, "log_std_range", None, V3)).unwrap_err(),
+            PolicyError::MissingTensor(n) if n == "log_std_range"
+        ));
+        let narrow = tampered(&net, "layers.1.weight", Some((vec![4, 2], vec![0.0; 8])), V3);
+        let narrow = PolicyNet::from_safetensors(&narrow).unwrap_err();
+        assert!(matches!(narrow, PolicyError::WrongShape { .. }), "{narrow}");
+        // A range on a deterministic policy is refused rather than ignored.
+        let v2 = &[(POLICY_FORMAT, r#"{"format_version":2,"policy_version":1}"#)];
+        let stray = tampered(&offset_net(), "log_std_range", Some((vec![2], vec![-5.0, 2.0])), v2);
+        assert!(matches!(PolicyNet::from_safetensors(&stray).unwrap_err(), PolicyError::BadMetadata(_)));
     }
 }

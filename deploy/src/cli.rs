@@ -160,6 +160,9 @@ pub struct ExpertArgs {
     /// demonstrations, card and film strip. Training resumes with `--resume` if interrupted.
     #[arg(long)]
     pub zoo: Option<PathBuf>,
+    /// The RL algorithm: `td3` (the default) or `sac` (the humanoid's); overrides `learner.algo`.
+    #[arg(long, value_enum)]
+    pub algo: Option<cemd_learner::Algo>,
 }
 
 #[derive(Subcommand)]
@@ -251,6 +254,9 @@ pub fn main() -> anyhow::Result<()> {
             };
             let mut config = args.flags.resolve(base)?;
             config.learner.reward_source = RewardSource::Env;
+            if let Some(algo) = args.algo {
+                config.learner.algo = algo;
+            }
             if args.flags.print_config() {
                 print!("{}", printed_config(&config)?);
                 return Ok(());

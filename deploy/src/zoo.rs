@@ -232,7 +232,7 @@ pub fn write_expert_dir(req: &ExpertDirRequest) -> anyhow::Result<ExpertCard> {
     Ok(card)
 }
 
-/// `td3` for an expert (the env's reward); the variant's name (a CEMD preset, a baseline) for an imitator.
+/// `td3` or `sac` for an expert (the env's reward); the variant's name (a CEMD preset, a baseline) for an imitator.
 fn algorithm(learner: &LearnerConfig) -> String {
     learner.method_name().into()
 }

@@ -85,8 +85,19 @@ fn same_seed_same_weights_and_updates() {
 
 #[test]
 fn checkpoint_resume_makes_the_same_updates() {
+    checkpoint_resume_makes_the_same_updates_with(small_config(Variant::Cemd4, 8), 4 * 6 + 2 * 2 * 6);
+}
+
+/// SAC's temperature and its Adam state travel in the checkpoint too (its actor target is kept,
+/// unused, so the file has TD3's tensors).
+#[test]
+fn a_sac_checkpoint_resumes_to_the_same_updates() {
+    let cfg = LearnerConfig { algo: cemd_learner::Algo::Sac, ..small_config(Variant::Cemd4, 8) };
+    checkpoint_resume_makes_the_same_updates_with(cfg, 4 * 6 + 2 * 2 * 6);
+}
+
+fn checkpoint_resume_makes_the_same_updates_with(cfg: LearnerConfig, tensors: usize) {
     let replay = random_replay(3000, 5, 2, 4).unwrap();
-    let cfg = small_config(Variant::Cemd4, 8);
     let mut straight = Learner::new(&cfg, 5, 2).unwrap();
     for _ in 0..31 {
         straight.update(&replay).unwrap();
@@ -116,8 +127,10 @@ fn checkpoint_resume_makes_the_same_updates() {
         v
     };
     let (ta, tb) = (load(a.path()), load(b.path()));
-    assert_eq!(ta.len(), 4 * 6 + 2 * 2 * 6);
+    assert_eq!(ta.len(), tensors);
     assert_eq!(ta, tb);
+    let state = |d: &std::path::Path| std::fs::read_to_string(d.join("state.json")).unwrap();
+    assert_eq!(state(a.path()), state(b.path()), "the optimiser steps, RNG and temperature agree");
 }
 
 #[test]

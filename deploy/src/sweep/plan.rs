@@ -4,7 +4,7 @@
 //! ```toml
 //! name = "smoke"
 //! tasks = ["inverted-pendulum"]
-//! methods = ["cemd1", "cemd4"]   # "td3" (env reward, an expert), a CEMD preset or a baseline
+//! methods = ["cemd1", "cemd4"]   # "td3" or "sac" (env reward, an expert), a CEMD preset or a baseline
 //!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"),
 //!                                # or "constant" (a constant reward: survival only)
 //! seeds = [0, 1]               # or a table per method: { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
@@ -118,6 +118,7 @@ fn default_port() -> u16 {
 /// The methods a plan can name, and what each sets.
 pub const METHODS: &[&str] = &[
     "td3",
+    "sac",
     "cemd1",
     "cemd2",
     "cemd3",
@@ -239,7 +240,12 @@ impl Plan {
                     config.embedded_router = true;
                     config.demos = demos.clone();
                     match method.as_str() {
+                        // An expert on the env's reward; "sac" trains it with SAC.
                         "td3" => config.learner.reward_source = RewardSource::Env,
+                        "sac" => {
+                            config.learner.reward_source = RewardSource::Env;
+                            config.learner.algo = cemd_learner::Algo::Sac;
+                        }
                         variant => {
                             // A CEMD preset or a baseline: each its `Variant` of the same name.
                             config.learner.reward_source = RewardSource::Emd;
@@ -327,6 +333,19 @@ actors = 1
         let no_seeds = "name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"td3\", \"cemd1\"]\nenv_steps = 10\nseeds = { td3 = [0] }\n";
         let e = format!("{:#}", plan(no_seeds).unwrap_err());
         assert!(e.contains("method `cemd1`"), "{e}");
+    }
+
+    #[test]
+    fn td3_and_sac_are_experts_on_the_env_reward_each_on_its_own_base() {
+        let p = plan("name = \"t\"\ntasks = [\"humanoid\"]\nmethods = [\"td3\", \"sac\"]\nseeds = [0]\nenv_steps = 10\n")
+            .unwrap();
+        for (method, algo) in [("td3", cemd_learner::Algo::Td3), ("sac", cemd_learner::Algo::Sac)] {
+            let r = p.runs().unwrap().into_iter().find(|r| r.method == method).unwrap();
+            assert_eq!(r.config.learner.reward_source, RewardSource::Env, "{method}");
+            assert_eq!(r.config.learner.algo, algo, "{method}");
+            assert_eq!(r.config.learner.method_name(), method);
+            assert!(!r.config.uses_reward_server());
+        }
     }
 
     #[test]

@@ -20,6 +20,8 @@ pub struct BenchOptions {
     /// Untimed updates first (allocator and caches settle).
     pub warmup: u64,
     pub variant: Variant,
+    /// The RL base (TD3 or SAC).
+    pub algo: crate::Algo,
     /// Transitions of random data in replay (episodes of 1000 steps, so n-step chains exist).
     pub replay_size: usize,
     pub seed: u64,
@@ -100,7 +102,8 @@ pub fn run(opts: &BenchOptions) -> Result<BenchReport, LearnerError> {
     if opts.keep_denormals {
         crate::denormals::keep_denormals();
     }
-    let cfg = LearnerConfig { variant: opts.variant, seed: opts.seed, ..LearnerConfig::default() };
+    let cfg =
+        LearnerConfig { variant: opts.variant, algo: opts.algo, seed: opts.seed, ..LearnerConfig::default() };
     let mut learner = match &opts.checkpoint {
         Some(dir) => Learner::load_checkpoint(dir)?,
         None => Learner::new(&cfg, opts.obs_dim, opts.act_dim)?,

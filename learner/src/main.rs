@@ -40,6 +40,9 @@ struct BenchArgs {
     /// Method (a CEMD variant or a baseline; the baselines sample random expert transitions).
     #[arg(long, value_enum, default_value_t = Variant::Cemd4)]
     variant: Variant,
+    /// The RL base: td3 (the paper's) or sac.
+    #[arg(long, value_enum, default_value_t = cemd_learner::Algo::Td3)]
+    algo: cemd_learner::Algo,
     /// Random transitions in replay.
     #[arg(long, default_value_t = 100_000)]
     replay: usize,
@@ -65,6 +68,7 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         updates: args.updates,
         warmup: args.warmup,
         variant: args.variant,
+        algo: args.algo,
         replay_size: args.replay,
         seed: args.seed,
         checkpoint: args.checkpoint.clone(),
@@ -76,7 +80,12 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
     let from = match &args.checkpoint {
         Some(dir) => format!("trained networks of {}", dir.display()),
-        None => format!("fresh networks, obs {} act {} variant {variant}", args.obs_dim, args.act_dim),
+        None => format!(
+            "fresh networks, obs {} act {} variant {variant} on {}",
+            args.obs_dim,
+            args.act_dim,
+            args.algo.name()
+        ),
     };
     let denormals = if args.keep_denormals { "kept" } else { "flushed" };
     println!(

@@ -202,12 +202,12 @@ pub fn backward(
     let mut d_out = Vec::with_capacity(2 * s.actions.len());
     for (j, &dl) in d_log_prob.iter().enumerate() {
         let mut d_raw = Vec::with_capacity(a);
-        for i in 0..a {
+        for (i, &scale) in scale.iter().enumerate() {
             let k = j * a + i;
             let (y, std, eps, t) = (s.y[k], s.std[k], s.eps[k], s.t[k]);
             // log pi's tanh term is -ln(scale (1 - y^2) + 1e-6); its derivative w.r.t. y:
-            let jac = scale[i] * (1.0 - y * y) + 1e-6;
-            let d_y = scale[i] * d_action[k] + dl * 2.0 * scale[i] * y / jac;
+            let jac = scale * (1.0 - y * y) + 1e-6;
+            let d_y = scale * d_action[k] + dl * 2.0 * scale * y / jac;
             let d_u = d_y * (1.0 - y * y);
             d_out.push(d_u);
             // u = mean + std eps, std = exp(log_std), and log pi holds -log_std directly.

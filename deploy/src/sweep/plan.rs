@@ -6,7 +6,8 @@
 //! tasks = ["inverted-pendulum"]
 //! methods = ["cemd1", "cemd4"]   # "td3" or "sac" (env reward, an expert), a CEMD preset or a baseline
 //!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"),
-//!                                # or "constant" (a constant reward: survival only)
+//!                                # or "constant" (a constant reward: survival only); "sqil-sac",
+//!                                # "adril-sac", "adril-balanced-sac": those baselines on SAC
 //! seeds = [0, 1]               # or a table per method: { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
 //! env_steps = 3000               # or a table per task: { hopper = 200000, default = 100000 }
 //! demos = "experts"              # experts/<task>/demos.npz, or one file, or a table per task
@@ -130,7 +131,14 @@ pub const METHODS: &[&str] = &[
     "adril-balanced",
     "dac",
     "constant",
+    "sqil-sac",
+    "adril-sac",
+    "adril-balanced-sac",
 ];
+
+/// The methods that run a baseline on SAC, as its authors did (pillbox ran SQIL and AdRIL on SAC):
+/// the name without `-sac` is the variant.
+const ON_SAC: &str = "-sac";
 
 /// One run of the sweep.
 #[derive(Debug, Clone, PartialEq)]
@@ -246,8 +254,16 @@ impl Plan {
                             config.learner.reward_source = RewardSource::Env;
                             config.learner.algo = cemd_learner::Algo::Sac;
                         }
-                        variant => {
-                            // A CEMD preset or a baseline: each its `Variant` of the same name.
+                        named => {
+                            // A CEMD preset or a baseline: each its `Variant` of the same name,
+                            // on SAC for the names that end in `-sac`.
+                            let variant = match named.strip_suffix(ON_SAC) {
+                                Some(variant) => {
+                                    config.learner.algo = cemd_learner::Algo::Sac;
+                                    variant
+                                }
+                                None => named,
+                            };
                             config.learner.reward_source = RewardSource::Emd;
                             config.learner.variant = <Variant as clap::ValueEnum>::from_str(variant, true)
                                 .map_err(anyhow::Error::msg)?;
@@ -333,6 +349,24 @@ actors = 1
         let no_seeds = "name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"td3\", \"cemd1\"]\nenv_steps = 10\nseeds = { td3 = [0] }\n";
         let e = format!("{:#}", plan(no_seeds).unwrap_err());
         assert!(e.contains("method `cemd1`"), "{e}");
+    }
+
+    #[test]
+    fn a_baseline_named_with_sac_runs_its_variant_on_sac() {
+        let p = plan("name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"sqil\", \"sqil-sac\", \"adril-sac\", \"adril-balanced-sac\"]\nseeds = [0]\nenv_steps = 10\ndemos = \"experts\"\n")
+            .unwrap();
+        let runs = p.runs().unwrap();
+        for (method, variant, algo) in [
+            ("sqil", Variant::Sqil, cemd_learner::Algo::Td3),
+            ("sqil-sac", Variant::Sqil, cemd_learner::Algo::Sac),
+            ("adril-sac", Variant::Adril, cemd_learner::Algo::Sac),
+            ("adril-balanced-sac", Variant::AdrilBalanced, cemd_learner::Algo::Sac),
+        ] {
+            let r = runs.iter().find(|r| r.method == method).unwrap();
+            assert_eq!((r.config.learner.variant, r.config.learner.algo), (variant, algo), "{method}");
+            assert_eq!(r.rel_dir, PathBuf::from("hopper").join(method).join("seed0"));
+            assert!(!r.config.uses_reward_server(), "{method}");
+        }
     }
 
     #[test]

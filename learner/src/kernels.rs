@@ -190,6 +190,23 @@ pub struct AdamHyper {
     pub eps: f32,
 }
 
+impl AdamHyper {
+    /// Step `t`'s bias corrections: `lr / (1 - beta1^t)` and `sqrt(1 - beta2^t)`.
+    #[inline]
+    pub fn corrections(&self, t: u64) -> (f32, f32) {
+        let t = t as i32;
+        (self.lr / (1.0 - self.beta1.powi(t)), (1.0 - self.beta2.powi(t)).sqrt())
+    }
+
+    /// One element's Adam step with `corrections` of its step: the moments, then the parameter.
+    #[inline]
+    pub fn step(&self, (step_size, bias2_sqrt): (f32, f32), p: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
+        *m = self.beta1 * *m + (1.0 - self.beta1) * g;
+        *v = self.beta2 * *v + (1.0 - self.beta2) * g * g;
+        *p -= step_size * *m / (v.sqrt() / bias2_sqrt + self.eps);
+    }
+}
+
 /// One Adam step on a parameter tensor, in place; the moments are plain buffers of the same length.
 pub struct AdamStep<'a> {
     pub hyper: AdamHyper,
@@ -220,14 +237,9 @@ impl InplaceOp2 for AdamStep<'_> {
                 "adam-step: parameter, gradient and moments differ in size".into(),
             ));
         }
-        let AdamHyper { lr, beta1, beta2, eps } = self.hyper;
-        let t = self.t as i32;
-        let step_size = lr / (1.0 - beta1.powi(t));
-        let bias2_sqrt = (1.0 - beta2.powi(t)).sqrt();
+        let corrections = self.hyper.corrections(self.t);
         for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-            *m = beta1 * *m + (1.0 - beta1) * g;
-            *v = beta2 * *v + (1.0 - beta2) * g * g;
-            *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
+            self.hyper.step(corrections, p, *g, m, v);
         }
         Ok(())
     }

@@ -125,13 +125,9 @@ impl Temperature {
         if !self.autotune || !g.is_finite() {
             return loss;
         }
-        let AdamHyper { lr, beta1, beta2, eps } = self.hyper;
         self.step += 1;
-        let t = self.step as i32;
-        self.m = beta1 * self.m + (1.0 - beta1) * g;
-        self.v = beta2 * self.v + (1.0 - beta2) * g * g;
-        let step_size = lr / (1.0 - beta1.powi(t));
-        self.log_alpha -= step_size * self.m / (self.v.sqrt() / (1.0 - beta2.powi(t)).sqrt() + eps);
+        let corrections = self.hyper.corrections(self.step);
+        self.hyper.step(corrections, &mut self.log_alpha, g, &mut self.m, &mut self.v);
         loss
     }
 }

@@ -1,21 +1,24 @@
-//! The README's commands run as written, one after another, the way a new user would: in a scratch
-//! directory holding a copy of the shipped experts (`cemd expert` and the sweep write there), each
-//! checked for what the README says it makes. Runs are shortened (`--steps`, see [`handle`]), every
-//! router gets a port of the test's own (`--port`, or the configs of `make_certs`), and a command this test does not run names the test that
-//! does; a README command neither runs nor names fails the test, so a new README line needs one.
+//! The commands of the README and of the `docs/` pages run as written, one after another, the way a
+//! new user would: README.md first, then the pages in the order of `cemd_tests::readme::PAGES`
+//! (a page in docs/ that is not listed there fails the test), in a scratch directory holding a
+//! copy of the shipped experts (`cemd expert` and the sweep write there), each checked for what
+//! its page says it makes. Runs are shortened (`--steps`, see [`handle`]), every router gets a port
+//! of the test's own (`--port`, or the configs of `make_certs`), and a command this test does not
+//! run names the test that does; a command neither runs nor names fails the test, so a new line in
+//! a page needs one. Failures name the page and line (`docs/running.md line 12`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::Duration;
 
 use cemd_proto::demos::Demonstrations;
-use cemd_tests::readme::{readme_block, readme_commands};
+use cemd_tests::readme::{readme_block, readme_commands, Location};
 use cemd_tests::{binary, free_port, Process};
 
-/// What the walkthrough does with one README command.
+/// What the walkthrough does with one command of the pages.
 enum Handling {
     /// Run it with these flags set (a shorter run, a port of the test's own), after `before` made
-    /// what the README made in a line no test runs; then check what it made.
+    /// what the pages made in a line no test runs; then check what it made.
     Run { flags: Vec<(&'static str, String)>, before: Option<fn(&Walk)>, check: fn(&Walk, &Output) },
     /// Part of the "across machines" section, run together by [`across_machines`].
     AcrossMachines,
@@ -60,7 +63,7 @@ fn with_flag(mut words: Vec<String>, flag: &str, value: &str) -> Vec<String> {
     words
 }
 
-/// How the walkthrough treats the README command `line`.
+/// How the walkthrough treats the command `line` of a page.
 fn handle(line: &str, walk: &Walk) -> Handling {
     let run = |flags: Vec<(&'static str, String)>, check: fn(&Walk, &Output)| Handling::Run {
         flags,
@@ -197,15 +200,16 @@ fn handle(line: &str, walk: &Walk) -> Handling {
             },
         }
     } else {
-        panic!("README command `{line}`: the walkthrough neither runs it nor names the test that does")
+        panic!("command `{line}`: the walkthrough neither runs it nor names the test that does")
     }
 }
 
-fn run_checked(walk: &Walk, words: &[String], readme_line: usize) -> Output {
+/// Runs `words` in the scratch directory and asserts it succeeded; `at` says where it comes from.
+fn run_checked(walk: &Walk, words: &[String], at: &dyn std::fmt::Display) -> Output {
     let out = command_of(words, &walk.dir).output().unwrap();
     assert!(
         out.status.success(),
-        "README.md line {readme_line}: `{}` failed:\n{}{}",
+        "{at}: `{}` failed:\n{}{}",
         words.join(" "),
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
@@ -214,9 +218,9 @@ fn run_checked(walk: &Walk, words: &[String], readme_line: usize) -> Output {
 }
 
 /// The "across machines" section on one machine: a router, then the reward server, the learner and
-/// two actors started by hand against it, in the README's words but for the endpoint (loopback, a
-/// port of the test's own), a short run and hopper's shipped demonstrations as `demos.npz`.
-fn across_machines(walk: &Walk, lines: &[(usize, Vec<String>)]) {
+/// two actors started by hand against it, in the section's words but for the endpoint (loopback,
+/// a port of the test's own), a short run and hopper's shipped demonstrations as `demos.npz`.
+fn across_machines(walk: &Walk, lines: &[(Location, Vec<String>)]) {
     let dir = walk.path("across");
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::copy(walk.path("experts/hopper/demos.npz"), dir.join("demos.npz")).unwrap();
@@ -226,10 +230,10 @@ fn across_machines(walk: &Walk, lines: &[(usize, Vec<String>)]) {
     };
     let mut started = Vec::new();
     let mut learner = None;
-    for (n, words) in lines {
+    for (at, words) in lines {
         let words = localize(words);
         if words[0] == "cemd-learner" {
-            learner = Some((*n, with_flag(words, "--steps", "1000")));
+            learner = Some((*at, with_flag(words, "--steps", "1000")));
             continue;
         }
         started.push(Process::start_in(&dir, &binary(&words[0]), &words[1..]));
@@ -237,12 +241,12 @@ fn across_machines(walk: &Walk, lines: &[(usize, Vec<String>)]) {
             std::thread::sleep(Duration::from_secs(1)); // the router first
         }
     }
-    let (n, words) = learner.expect("the README starts a learner by hand");
+    let (at, words) = learner.expect("the pages start a learner by hand");
     let mut learner = Process::start_in(&dir, &binary(&words[0]), &words[1..]);
     let status = learner.wait(Duration::from_secs(180));
     assert!(
         status.success(),
-        "README.md line {n}: the learner started by hand failed:\n{}\nothers:\n{}",
+        "{at}: the learner started by hand failed:\n{}\nothers:\n{}",
         learner.output(),
         started.iter().map(|p| p.output()).collect::<Vec<_>>().join("\n---\n")
     );
@@ -253,7 +257,8 @@ fn across_machines(walk: &Walk, lines: &[(usize, Vec<String>)]) {
     for mut p in started {
         p.kill9();
     }
-    eprintln!("README.md lines {:?} (across machines): ok", lines.iter().map(|(n, _)| n).collect::<Vec<_>>());
+    let at: Vec<String> = lines.iter().map(|(at, _)| at.to_string()).collect();
+    eprintln!("{} (across machines): ok", at.join(", "));
 }
 
 #[test]
@@ -261,41 +266,41 @@ fn the_readmes_commands_run_as_written_and_make_what_it_says() {
     let scratch = tempfile::tempdir().unwrap();
     let walk = Walk { dir: scratch.path().to_path_buf(), port: free_port() };
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
-    // A copy, not a link: the README's commands write experts/ and results/ where they run.
+    // A copy, not a link: the pages' commands write experts/ and results/ where they run.
     let copied = Command::new("cp").arg("-r").arg(root.join("experts")).arg(&walk.dir).status().unwrap();
     assert!(copied.success());
-    // The README's plan, with a router port of this test's own (a top-level key, before the tables).
-    let plan = readme_block("# plan.toml").expect("the README's plan.toml block");
+    // The pages' plan, with a router port of this test's own (a top-level key, before the tables).
+    let plan = readme_block("# plan.toml").expect("a `# plan.toml` block in README.md or docs/");
     let plan = plan.replacen("\n[base]", &format!("\nport = {}\n[base]", free_port()), 1);
     std::fs::write(walk.path("plan.toml"), plan).unwrap();
 
     let commands = readme_commands();
     let mut across = Vec::new();
     let mut ran = 0;
-    for (n, words) in &commands {
+    for (at, words) in &commands {
         let line = words.join(" ");
         match handle(&line, &walk) {
-            Handling::Elsewhere(test) => eprintln!("README.md line {n}: `{line}`: run by {test}"),
-            Handling::AcrossMachines => across.push((*n, words.clone())),
+            Handling::Elsewhere(test) => eprintln!("{at}: `{line}`: run by {test}"),
+            Handling::AcrossMachines => across.push((*at, words.clone())),
             Handling::Run { flags, before, check } => {
                 if let Some(before) = before {
                     before(&walk);
                 }
                 let words =
                     flags.into_iter().fold(words.clone(), |w, (flag, value)| with_flag(w, flag, &value));
-                let out = run_checked(&walk, &words, *n);
+                let out = run_checked(&walk, &words, at);
                 check(&walk, &out);
                 ran += 1;
-                eprintln!("README.md line {n}: `{}`: ok", words.join(" "));
+                eprintln!("{at}: `{}`: ok", words.join(" "));
             }
         }
     }
     across_machines(&walk, &across);
-    assert!(ran >= 15, "only {ran} README commands ran");
+    assert!(ran >= 15, "only {ran} commands of the pages ran");
 }
 
-/// `deploy/compose/certs.sh deploy/compose/certs`, the README's line before its `--zenoh-config`
-/// one, with the loopback configs moved to a port of this test's own.
+/// `deploy/compose/certs.sh deploy/compose/certs`, the pages' line before their
+/// `--zenoh-config` one, with the loopback configs moved to a port of this test's own.
 fn make_certs(walk: &Walk) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
     let out = walk.path("deploy/compose/certs");
@@ -309,12 +314,12 @@ fn make_certs(walk: &Walk) {
     }
 }
 
-/// `rollout.npz` for the README's scoring line: one episode of the expert trained above.
+/// `rollout.npz` for the pages' scoring line: one episode of the expert trained above.
 fn record_rollout(walk: &Walk) {
     let words: Vec<String> =
         "cemd demos record --policy runs/expert/best_policy.safetensors --env inverted-pendulum --episodes 1 --out rollout.npz"
             .split(' ')
             .map(String::from)
             .collect();
-    run_checked(walk, &words, 0);
+    run_checked(walk, &words, &"record_rollout (the scoring line's rollout.npz)");
 }

@@ -13,7 +13,18 @@ use std::path::{Path, PathBuf};
 pub const BINARIES: [&str; 4] = ["cemd", "cemd-actor", "cemd-learner", "cemd-reward-server"];
 
 /// The pages the tests read, relative to the repository root, in the order they read them.
-pub const PAGES: [&str; 1] = ["README.md"];
+pub const PAGES: [&str; 8] = [
+    "README.md",
+    "docs/quickstart.md",
+    // `cemd expert` and `cemd demos record` here make the policy and `demos.npz` that
+    // `cemd-reward-server score` (also here, after them) reads.
+    "docs/running.md",
+    "docs/configuration.md",
+    "docs/experiments.md",
+    "docs/cluster.md",
+    "docs/reliability.md",
+    "docs/protocol.md",
+];
 
 /// Where a line is: a page of [`PAGES`] and its line number (from 1). Shown as
 /// `docs/running.md line 12`.

@@ -39,6 +39,9 @@ pub enum Variant {
     /// (`crate::methods::constant`): no imitation at all, only survival on a robot whose episode
     /// ends when it falls. The control that tells how much of a reward's success is survival.
     Constant,
+    /// IQ-Learn on SAC (`algo = "sac"`): no reward, an inverse soft-Q critic objective on agent and
+    /// expert rows, `crate::methods::iq_learn`.
+    IqLearn,
 }
 
 impl Variant {
@@ -67,6 +70,7 @@ impl Variant {
             Variant::AdrilBalanced => "adril-balanced",
             Variant::Dac => "dac",
             Variant::Constant => "constant",
+            Variant::IqLearn => "iq-learn",
         }
     }
 }
@@ -194,6 +198,9 @@ pub struct LearnerConfig {
     pub dac: crate::methods::dac::DacConfig,
     /// SAC (`algo = "sac"`).
     pub sac: crate::sac::SacConfig,
+    /// IQ-Learn (variant `iq-learn`): its regulariser, value term, actor learning rate and fixed
+    /// temperature, which replace SAC's own.
+    pub iq_learn: crate::methods::iq_learn::IqLearnConfig,
 }
 
 impl Default for LearnerConfig {
@@ -231,6 +238,7 @@ impl Default for LearnerConfig {
             adril: Default::default(),
             dac: Default::default(),
             sac: Default::default(),
+            iq_learn: Default::default(),
         }
     }
 }
@@ -294,7 +302,8 @@ impl LearnerConfig {
                 | Variant::Adril
                 | Variant::AdrilBalanced
                 | Variant::Dac
-                | Variant::Constant,
+                | Variant::Constant
+                | Variant::IqLearn,
             ) => (0.0, 0.0, 1),
         };
         LossWeights { lambda_ub, lambda_lb, n_step }
@@ -397,6 +406,12 @@ impl LearnerConfig {
                 ));
             }
             self.sac.validate().map_err(ConfigError::Invalid)?;
+        }
+        if self.reward_source == RewardSource::Emd && self.variant == Variant::IqLearn {
+            if self.algo != Algo::Sac {
+                return bad("`iq-learn` runs on SAC: set learner.algo = \"sac\"".into());
+            }
+            self.iq_learn.validate().map_err(ConfigError::Invalid)?;
         }
         if self.td_n_step > 1 {
             if !matches!(crate::methods::Method::of(self), crate::methods::Method::Replay { .. }) {

@@ -20,7 +20,7 @@ use crate::kernels::{to_host, Activation, AdamHyper, AdamStep, Polyak};
 use crate::loss::{critic_loss, CriticTerms, Targets};
 use crate::methods::dac::Dac;
 use crate::methods::expert::ExpertTransitions;
-use crate::methods::{bc, Method, Objective};
+use crate::methods::{bc, iq_learn, Method, Objective};
 use crate::metrics::{MetricsWindow, UpdateMetrics};
 use crate::mlp::{ones_row, Grads, MlpGroup};
 use crate::replay::{Batch, ReplayBuffer};
@@ -176,11 +176,20 @@ impl Learner {
             }
             _ => None,
         };
-        let temperature = (cfg.algo == Algo::Sac)
-            .then(|| Temperature::new(&cfg.sac, act_dim, (cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps)));
-        let ones = ones_row((2 * cfg.batch_size).max(cfg.bc.batch_size).max(1))?;
-        // BC trains the actor alone, at its own learning rate.
-        let actor_lr = if method == Method::Bc { cfg.bc.lr } else { cfg.actor_lr };
+        let adam = (cfg.adam_beta1, cfg.adam_beta2, cfg.adam_eps);
+        let temperature = (cfg.algo == Algo::Sac).then(|| match &method {
+            Method::IqLearn { config } => Temperature::fixed(config.temperature, act_dim, adam),
+            _ => Temperature::new(&cfg.sac, act_dim, adam),
+        });
+        // Bias gradients need a row of ones as long as the longest pass: IQ-Learn's critic runs
+        // over 4 x batch_size rows (agent and expert rows, each with its data and sampled action).
+        let ones = ones_row((4 * cfg.batch_size).max(cfg.bc.batch_size).max(1))?;
+        // BC trains the actor alone, at its own learning rate; IQ-Learn's actor has its own too.
+        let actor_lr = match &method {
+            Method::Bc => cfg.bc.lr,
+            Method::IqLearn { config } => config.actor_lr,
+            _ => cfg.actor_lr,
+        };
         Ok(Self {
             weights: cfg.loss_weights(),
             obs_dim,
@@ -465,13 +474,47 @@ impl Learner {
     /// The critic step, unless the guard refuses its loss or gradient (then nothing changes).
     fn critic_step(&mut self, batch: &Batch) -> Result<Result<CriticTerms, Blowup>, LearnerError> {
         let targets = self.targets(batch)?;
-        let sa = Tensor::from_slice(
-            &batch.obs_action,
-            (batch.size, self.net_obs_dim + self.act_dim),
-            &Device::Cpu,
-        )?;
-        let (terms, grads) =
-            critic_gradients(&self.critic, &sa, &targets, &self.weights, &self.ones, &mut self.scratch.d_q)?;
+        let (terms, grads) = match &self.method {
+            Method::IqLearn { config } => {
+                let alpha = self.temperature.as_ref().map_or(0.0, Temperature::alpha);
+                let (iq, grads) = iq_learn::critic_gradients(
+                    &self.critic,
+                    &self.actor,
+                    &self.cfg.sac.head(),
+                    &self.bounds,
+                    batch,
+                    &targets.y_g,
+                    (config, alpha, self.cfg.gamma),
+                    &self.ones,
+                    &mut self.rng,
+                    &mut self.scratch.d_q,
+                )?;
+                (
+                    CriticTerms {
+                        l_g: iq.total,
+                        total: iq.total,
+                        mean_q: iq.mean_q,
+                        ..CriticTerms::default()
+                    },
+                    grads,
+                )
+            }
+            _ => {
+                let sa = Tensor::from_slice(
+                    &batch.obs_action,
+                    (batch.size, self.net_obs_dim + self.act_dim),
+                    &Device::Cpu,
+                )?;
+                critic_gradients(
+                    &self.critic,
+                    &sa,
+                    &targets,
+                    &self.weights,
+                    &self.ones,
+                    &mut self.scratch.d_q,
+                )?
+            }
+        };
         if let Err(blowup) = self.guard().check("critic", terms.total, &grads)? {
             return Ok(Err(blowup));
         }
@@ -741,7 +784,7 @@ pub(crate) fn actor_gradients(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use cemd_proto::action_bounds::ActionBounds;
     use rand::Rng;
@@ -761,7 +804,7 @@ mod tests {
     }
 
     /// Every parameter of `net` with its value nudged by `delta` at flat index `i` of parameter `p`.
-    fn nudged(net: &MlpGroup, p: usize, i: usize, delta: f32) -> MlpGroup {
+    pub(crate) fn nudged(net: &MlpGroup, p: usize, i: usize, delta: f32) -> MlpGroup {
         let mut out = net.deep_clone().unwrap();
         let (l, is_bias) = (p / 2, p % 2 == 1);
         let t = if is_bias { &out.layers[l].bias } else { &out.layers[l].weight };

@@ -108,6 +108,12 @@ impl Temperature {
         }
     }
 
+    /// A temperature held at `alpha` (no tuning), as IQ-Learn's authors run SAC.
+    pub fn fixed(alpha: f32, act_dim: usize, adam: (f32, f32, f32)) -> Self {
+        let cfg = SacConfig { autotune: false, init_temperature: alpha, ..SacConfig::default() };
+        Self::new(&cfg, act_dim, adam)
+    }
+
     pub fn alpha(&self) -> f32 {
         self.log_alpha.exp()
     }
@@ -296,7 +302,7 @@ pub fn actor_gradients(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::config::{Algo, LearnerConfig, RewardSource};
     use crate::learner::Learner;
@@ -326,7 +332,7 @@ mod tests {
     }
 
     /// Group `g` of `net` on one input row, by hand in f64 (ReLU hidden layers, identity output).
-    fn forward64(net: &MlpGroup, g: usize, x: &[f32]) -> Vec<f64> {
+    pub(crate) fn forward64(net: &MlpGroup, g: usize, x: &[f32]) -> Vec<f64> {
         let mut h: Vec<f64> = x.iter().map(|&v| v as f64).collect();
         let n = net.layers.len();
         for (l, layer) in net.layers.iter().enumerate() {
@@ -348,7 +354,7 @@ mod tests {
     }
 
     /// The squashed sample and its log density by hand: CleanRL's `get_action` in f64.
-    fn sample64(head: &[f64], eps: &[f32], low: &[f64], high: &[f64]) -> (Vec<f64>, f64) {
+    pub(crate) fn sample64(head: &[f64], eps: &[f32], low: &[f64], high: &[f64]) -> (Vec<f64>, f64) {
         let a = eps.len();
         let mut action = Vec::with_capacity(a);
         let mut log_prob = 0.0;
@@ -367,8 +373,8 @@ mod tests {
         (action, log_prob)
     }
 
-    const LOW: [f64; 2] = [-1.0, -0.5];
-    const HIGH: [f64; 2] = [3.0, 0.5];
+    pub(crate) const LOW: [f64; 2] = [-1.0, -0.5];
+    pub(crate) const HIGH: [f64; 2] = [3.0, 0.5];
 
     fn random_rows(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
         (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()

@@ -7,7 +7,8 @@
 //! methods = ["cemd1", "cemd4"]   # "td3" or "sac" (env reward, an expert), a CEMD preset or a baseline
 //!                                # ("bc", "bc-full", "sqil", "adril", "adril-balanced", "dac"),
 //!                                # or "constant" (a constant reward: survival only); "sqil-sac",
-//!                                # "adril-sac", "adril-balanced-sac": those baselines on SAC
+//!                                # "adril-sac", "adril-balanced-sac": those baselines on SAC;
+//!                                # "iq-learn" (on SAC, the only base it has)
 //! seeds = [0, 1]               # or a table per method: { cemd2 = [0, 1, 2], default = [0, 1, 2, 3, 4] }
 //! env_steps = 3000               # or a table per task: { hopper = 200000, default = 100000 }
 //! demos = "experts"              # experts/<task>/demos.npz, or one file, or a table per task
@@ -134,6 +135,7 @@ pub const METHODS: &[&str] = &[
     "sqil-sac",
     "adril-sac",
     "adril-balanced-sac",
+    "iq-learn",
 ];
 
 /// The methods that run a baseline on SAC, as its authors did (pillbox ran SQIL and AdRIL on SAC):
@@ -267,6 +269,10 @@ impl Plan {
                             config.learner.reward_source = RewardSource::Emd;
                             config.learner.variant = <Variant as clap::ValueEnum>::from_str(variant, true)
                                 .map_err(anyhow::Error::msg)?;
+                            // IQ-Learn exists on SAC only (a soft Q is what it learns).
+                            if config.learner.variant == Variant::IqLearn {
+                                config.learner.algo = cemd_learner::Algo::Sac;
+                            }
                             if config.demos.is_none() {
                                 bail!("method `{method}` needs demonstrations: the plan names none for `{task}`");
                             }
@@ -353,7 +359,7 @@ actors = 1
 
     #[test]
     fn a_baseline_named_with_sac_runs_its_variant_on_sac() {
-        let p = plan("name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"sqil\", \"sqil-sac\", \"adril-sac\", \"adril-balanced-sac\"]\nseeds = [0]\nenv_steps = 10\ndemos = \"experts\"\n")
+        let p = plan("name = \"t\"\ntasks = [\"hopper\"]\nmethods = [\"sqil\", \"sqil-sac\", \"adril-sac\", \"adril-balanced-sac\", \"iq-learn\"]\nseeds = [0]\nenv_steps = 10\ndemos = \"experts\"\n")
             .unwrap();
         let runs = p.runs().unwrap();
         for (method, variant, algo) in [
@@ -361,6 +367,7 @@ actors = 1
             ("sqil-sac", Variant::Sqil, cemd_learner::Algo::Sac),
             ("adril-sac", Variant::Adril, cemd_learner::Algo::Sac),
             ("adril-balanced-sac", Variant::AdrilBalanced, cemd_learner::Algo::Sac),
+            ("iq-learn", Variant::IqLearn, cemd_learner::Algo::Sac),
         ] {
             let r = runs.iter().find(|r| r.method == method).unwrap();
             assert_eq!((r.config.learner.variant, r.config.learner.algo), (variant, algo), "{method}");

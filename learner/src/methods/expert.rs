@@ -30,6 +30,12 @@ impl Selection {
         Selection { episodes: (0..demos.num_episodes()).map(|e| (e, 0)).collect(), subsample: 1 }
     }
 
+    /// Every step of the episodes the expert set `set` picked (IQ-Learn's authors learn from
+    /// whole demonstrations).
+    pub fn episodes_of_expert_set(set: &cemd_reward_server::ExpertSet) -> Self {
+        Selection { episodes: set.episodes().iter().map(|&e| (e, 0)).collect(), subsample: 1 }
+    }
+
     /// The steps the expert set `set` (built with `subsample`) holds.
     pub fn of_expert_set(set: &cemd_reward_server::ExpertSet, subsample: usize) -> Self {
         Selection {

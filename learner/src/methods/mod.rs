@@ -10,6 +10,7 @@
 //! | `dac` ([`dac`]) | agent replay with absorbing states | discriminator logit | TD3 (masked target), discriminator |
 //! | `bc`, `bc-full` ([`bc`]) | expert pairs | none | regression of the actor |
 //! | `constant` ([`constant`]) | uniform agent replay | `constant_reward` at every step | TD3 |
+//! | `iq-learn` ([`iq_learn`], SAC only) | agent rows, then as many expert rows | none | IQ-Learn's inverse soft-Q critic, SAC's actor |
 //!
 //! A CEMD run can also start from PWIL's expert prefill ([`prefill`], `expert_prefill`): the
 //! replay holds expert transitions at reward `alpha` before the agent's first step.
@@ -23,6 +24,7 @@ pub mod constant;
 pub mod dac;
 pub mod discriminator;
 pub mod expert;
+pub mod iq_learn;
 pub mod prefill;
 pub mod sqil;
 
@@ -40,6 +42,8 @@ pub enum Objective {
     Td3,
     /// A supervised step of the actor on expert pairs (BC).
     Regression,
+    /// IQ-Learn's critic objective in place of the TD loss, then SAC's actor step.
+    InverseSoftQ,
 }
 
 /// The method a learner runs, resolved from its config.
@@ -61,6 +65,25 @@ pub enum Method {
     Constant {
         reward: f32,
     },
+    IqLearn {
+        config: iq_learn::IqLearnConfig,
+    },
+}
+
+/// The demonstration steps `variant` learns from: the expert set's (the reward server's atoms,
+/// 5 x 50 by default) for every baseline, but every step of every episode for BC-full and every
+/// step of the expert set's episodes for IQ-Learn.
+pub fn expert_selection(
+    variant: Variant,
+    demos: &cemd_proto::demos::Demonstrations,
+    set: &cemd_reward_server::ExpertSet,
+    subsample: usize,
+) -> expert::Selection {
+    match variant {
+        Variant::BcFull => expert::Selection::all(demos),
+        Variant::IqLearn => expert::Selection::episodes_of_expert_set(set),
+        _ => expert::Selection::of_expert_set(set, subsample),
+    }
 }
 
 impl Method {
@@ -73,6 +96,7 @@ impl Method {
             (_, Variant::Bc | Variant::BcFull) => Method::Bc,
             (_, Variant::Dac) => Method::Dac,
             (_, Variant::Constant) => Method::Constant { reward: cfg.constant_reward },
+            (_, Variant::IqLearn) => Method::IqLearn { config: cfg.iq_learn.clone() },
             (_, Variant::Cemd1 | Variant::Cemd2 | Variant::Cemd3 | Variant::Cemd4 | Variant::Custom) => {
                 Method::Replay { field: RewardField::Greedy }
             }
@@ -82,6 +106,7 @@ impl Method {
     pub fn objective(&self) -> Objective {
         match self {
             Method::Bc => Objective::Regression,
+            Method::IqLearn { .. } => Objective::InverseSoftQ,
             _ => Objective::Td3,
         }
     }
@@ -125,6 +150,7 @@ impl Method {
             }
             Method::Dac => dac::sample(replay, rng, size, batch),
             Method::Constant { reward } => constant::sample(replay, *reward, rng, size, batch),
+            Method::IqLearn { .. } => iq_learn::sample(replay, expert()?, rng, size, batch),
             Method::Bc => Err(LearnerError::Method("BC draws expert pairs, not TD3 minibatches".into())),
         }
     }

@@ -14,7 +14,7 @@ use cemd_reward_server::ExpertSet;
 
 use super::{RunConfig, LOG_TARGET};
 use crate::evaluation::ExpertScoring;
-use crate::methods::expert::{ExpertTransitions, Selection};
+use crate::methods::expert::ExpertTransitions;
 use crate::rate_limiter::RateLimiter;
 use crate::resume::{self, Progress, Restored, RunState};
 use crate::run_dir::RunDir;
@@ -147,12 +147,12 @@ pub(super) fn expert_data(
     // A resumed run's replay already holds its prefill.
     let prefill = if fresh { learner_cfg.expert_prefill } else { 0 };
     if learner.method().needs_expert() || prefill > 0 {
-        // The baselines learn from the steps the expert set holds (BC-full: from all).
-        let selection = if learner_cfg.effective_variant() == crate::Variant::BcFull {
-            Selection::all(d)
-        } else {
-            Selection::of_expert_set(&expert, service.expert.subsample)
-        };
+        let selection = crate::methods::expert_selection(
+            learner_cfg.effective_variant(),
+            d,
+            &expert,
+            service.expert.subsample,
+        );
         let transitions = ExpertTransitions::build(d, &selection, spec.horizon)?;
         tracing::info!(
             target: LOG_TARGET,

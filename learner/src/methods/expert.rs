@@ -180,6 +180,28 @@ impl ExpertTransitions {
     }
 }
 
+/// Fills `batch` with `agent.0` uniform rows of the agent's replay at reward `agent.1`, then
+/// `expert.0` uniform expert transitions at reward `expert.1` (SQIL's and IQ-Learn's minibatches).
+pub fn agent_then_expert(
+    replay: &crate::replay::ReplayBuffer,
+    transitions: &ExpertTransitions,
+    rng: &mut ChaCha8Rng,
+    agent: (usize, f32),
+    expert: (usize, f32),
+    batch: &mut Batch,
+) -> Result<(), LearnerError> {
+    batch.clear();
+    for _ in 0..agent.0 {
+        let slot = replay.sample_slot(rng)?;
+        replay.push_row(slot, agent.1, batch);
+    }
+    for _ in 0..expert.0 {
+        let i = transitions.sample_transition(rng)?;
+        transitions.push_transition(i, expert.1, batch);
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;

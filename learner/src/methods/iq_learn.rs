@@ -101,16 +101,7 @@ pub fn sample(
     size: usize,
     batch: &mut Batch,
 ) -> Result<(), LearnerError> {
-    batch.clear();
-    for _ in 0..size {
-        let slot = replay.sample_slot(rng)?;
-        replay.push_row(slot, 0.0, batch);
-    }
-    for _ in 0..size {
-        let i = expert.sample_transition(rng)?;
-        expert.push_transition(i, 0.0, batch);
-    }
-    Ok(())
+    super::expert::agent_then_expert(replay, expert, rng, (size, 0.0), (size, 0.0), batch)
 }
 
 /// The critic objective's terms on one minibatch, each as minimised (averaged over both critics).

@@ -30,17 +30,15 @@ pub fn sample(
     size: usize,
     batch: &mut Batch,
 ) -> Result<(), LearnerError> {
-    batch.clear();
     let from_expert = expert_rows(size);
-    for _ in 0..size - from_expert {
-        let slot = replay.sample_slot(rng)?;
-        replay.push_row(slot, AGENT_REWARD, batch);
-    }
-    for _ in 0..from_expert {
-        let i = expert.sample_transition(rng)?;
-        expert.push_transition(i, EXPERT_REWARD, batch);
-    }
-    Ok(())
+    super::expert::agent_then_expert(
+        replay,
+        expert,
+        rng,
+        (size - from_expert, AGENT_REWARD),
+        (from_expert, EXPERT_REWARD),
+        batch,
+    )
 }
 
 #[cfg(test)]

@@ -314,9 +314,10 @@ pub(crate) mod tests {
     const ACT: usize = 2;
     const B: usize = 4;
 
-    /// A SAC learner on the box `[-1, 3] x [-0.5, 0.5]` with small networks and alpha 0.37.
-    fn tiny_sac() -> Learner {
-        let cfg = LearnerConfig {
+    /// SAC on the env's reward, the box `[-1, 3] x [-0.5, 0.5]` ([`LOW`], [`HIGH`]), small networks,
+    /// gamma 0.9 and alpha 0.37 (IQ-Learn's tests start from it too).
+    pub(crate) fn tiny_sac_config() -> LearnerConfig {
+        LearnerConfig {
             algo: Algo::Sac,
             reward_source: RewardSource::Env,
             seed: 5,
@@ -327,8 +328,12 @@ pub(crate) mod tests {
             action_bounds: ActionBounds::PerDimension { low: vec![-1.0, -0.5], high: vec![3.0, 0.5] },
             sac: SacConfig { init_temperature: 0.37, ..Default::default() },
             ..Default::default()
-        };
-        Learner::new(&cfg, OBS, ACT).unwrap()
+        }
+    }
+
+    /// A SAC learner of [`tiny_sac_config`].
+    fn tiny_sac() -> Learner {
+        Learner::new(&tiny_sac_config(), OBS, ACT).unwrap()
     }
 
     /// Group `g` of `net` on one input row, by hand in f64 (ReLU hidden layers, identity output).

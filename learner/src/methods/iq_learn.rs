@@ -355,8 +355,7 @@ mod tests {
     use crate::config::{Algo, LearnerConfig, RewardSource, Variant};
     use crate::learner::tests::nudged;
     use crate::learner::Learner;
-    use crate::sac::tests::{forward64, sample64, HIGH, LOW};
-    use cemd_proto::action_bounds::ActionBounds;
+    use crate::sac::tests::{forward64, sample64, tiny_sac_config, HIGH, LOW};
     use rand_distr::{Distribution, StandardNormal};
 
     const OBS: usize = 3;
@@ -368,17 +367,11 @@ mod tests {
     /// [`sample`]'s layout: 3 agent rows, then 3 expert rows, one of each terminal.
     fn tiny_iq(value_loss: ValueLoss) -> (Learner, Batch) {
         let cfg = LearnerConfig {
-            algo: Algo::Sac,
             reward_source: RewardSource::Emd,
             variant: Variant::IqLearn,
-            seed: 5,
             batch_size: HALF,
-            actor_hidden: vec![5],
-            critic_hidden: vec![6],
-            gamma: 0.9,
-            action_bounds: ActionBounds::PerDimension { low: vec![-1.0, -0.5], high: vec![3.0, 0.5] },
             iq_learn: IqLearnConfig { value_loss, temperature: 0.05, ..IqLearnConfig::default() },
-            ..LearnerConfig::default()
+            ..tiny_sac_config()
         };
         let learner = Learner::new(&cfg, OBS, ACT).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
@@ -392,8 +385,8 @@ mod tests {
         (learner, batch)
     }
 
-    /// The row inputs of the hand computation: `(s, a)`, `s`, and the learner's noise for the
-    /// target's sample at `s'` and the critic step's at `s`, drawn in that order.
+    /// The learner's next standard normals as the critic step draws them: the target's sample at
+    /// `s'`, then the step's own at `s`.
     fn noises(learner: &Learner) -> (Vec<f32>, Vec<f32>) {
         let mut rng = learner.rng.clone();
         let mut draw =

@@ -42,8 +42,6 @@ pub enum Objective {
     Td3,
     /// A supervised step of the actor on expert pairs (BC).
     Regression,
-    /// IQ-Learn's critic objective in place of the TD loss, then SAC's actor step.
-    InverseSoftQ,
 }
 
 /// The method a learner runs, resolved from its config.
@@ -106,7 +104,6 @@ impl Method {
     pub fn objective(&self) -> Objective {
         match self {
             Method::Bc => Objective::Regression,
-            Method::IqLearn { .. } => Objective::InverseSoftQ,
             _ => Objective::Td3,
         }
     }

@@ -10,6 +10,7 @@
 //! L = -E_expert[Q(s, a) - y]                                    the inverse soft-Q term
 //!     + (1 - gamma) E_expert[V(s)]          (value_loss = "v0")   the initial-state value,
 //!       or E_all[V(s) - y]                  (value_loss = "value") its online form
+//!       or E_expert[V(s) - y]               (value_loss = "value-expert") on the expert's states
 //!     + 1/(4 div_alpha) E_all[r^2],  r = Q(s, a) - y on expert rows, Q(s, a~) - y on agent rows
 //! ```
 //!
@@ -54,6 +55,8 @@ pub enum ValueLoss {
     V0,
     /// `E_all[V(s) - y]` over agent and expert rows (theirs on halfcheetah and ant).
     Value,
+    /// `E_expert[V(s) - y]`, the expert's rows alone (the authors' `value_expert`, "works offline").
+    ValueExpert,
 }
 
 /// IQ-Learn's settings (variant `iq-learn`, `[learner.iq_learn]`); the rest is SAC's and the
@@ -163,6 +166,11 @@ pub fn critic_loss(
                 d_p += (1.0 - gamma) / e;
             }
             ValueLoss::V0 => {}
+            ValueLoss::ValueExpert if expert => {
+                t.value += (v - y) / e;
+                d_p += 1.0 / e;
+            }
+            ValueLoss::ValueExpert => {}
         }
         if expert {
             for critic in 0..2 {
@@ -254,6 +262,9 @@ mod tests {
                 ValueLoss::V0 => {
                     (1.0 - gamma) * mean((0..n).filter(|&j| is_expert(j)).map(|j| v[j]).collect())
                 }
+                ValueLoss::ValueExpert => {
+                    mean((0..n).filter(|&j| is_expert(j)).map(|j| v[j] - y[j]).collect())
+                }
             };
             // torch.cat([(current_Q - y)[is_expert], (policy_Q - y)[~is_expert]]).
             let mut regularised = reward;
@@ -277,7 +288,7 @@ mod tests {
     #[test]
     fn the_loss_matches_the_authors_expressions_and_its_gradient_finite_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for value_loss in [ValueLoss::V0, ValueLoss::Value] {
+        for value_loss in [ValueLoss::V0, ValueLoss::Value, ValueLoss::ValueExpert] {
             let cfg = IqLearnConfig { value_loss, divergence_alpha: 0.7, ..Default::default() };
             let (n, expert) = (7, 3);
             let (q, log_pi, y) = random_rows(&mut rng, n);
@@ -458,7 +469,7 @@ mod tests {
 
     #[test]
     fn the_critic_loss_of_a_tiny_network_matches_a_hand_computation_and_its_gradient_finite_differences() {
-        for value_loss in [ValueLoss::V0, ValueLoss::Value] {
+        for value_loss in [ValueLoss::V0, ValueLoss::Value, ValueLoss::ValueExpert] {
             let (mut learner, batch) = tiny_iq(value_loss);
             let (eps_next, eps_now) = noises(&learner);
             let y_hand = targets_by_hand(&learner, &batch, &eps_next);

@@ -1,4 +1,4 @@
-//! The report's figures: learning curves per task, Figure 2 (`r_g - r_gUB` of cemd1) and Figure 3
+//! The report's figures: learning curves per task, Figure 2 (`r_g - r_gUB` per CEMD variant) and Figure 3
 //! (return and BC error, cemd1 against cemd4). Each curve is the mean over seeds with a min-max
 //! band, drawn with plotters as PNG and SVG.
 
@@ -375,6 +375,39 @@ fn curve_panels(results: &Results, methods: &[String], task: &str) -> Vec<Panel>
     panels
 }
 
+/// Figure 2's columns: the CEMD variants among the methods, in their order.
+fn bound_columns(methods: &[String]) -> Vec<&'static str> {
+    CEMD_VARIANTS.iter().copied().filter(|v| methods.iter().any(|m| m == v)).collect()
+}
+
+/// Figure 2's panels: for each task with any curve of `eval_rg_minus_rub`, one panel per CEMD
+/// variant (empty where that variant has no run), the row's panels on one y range.
+fn bound_panels(results: &Results, methods: &[String], tasks: &[String]) -> Vec<Panel> {
+    let columns = bound_columns(methods);
+    let zero =
+        Reference { label: "0 (bound is tight)".into(), level: 0.0, dotted: false, color: REFERENCE_GREY };
+    let mut panels = Vec::new();
+    for task in tasks {
+        let lines: Vec<Option<Line>> =
+            columns.iter().map(|v| line(results, methods, task, v, "eval_rg_minus_rub")).collect();
+        let present: Vec<Line> = lines.iter().flatten().cloned().collect();
+        if present.is_empty() {
+            continue;
+        }
+        let y_range = Some(fitted_y_range(&present, std::slice::from_ref(&zero)));
+        for (variant, line) in columns.iter().zip(lines) {
+            panels.push(Panel {
+                title: format!("{task}: {variant}"),
+                y_desc: "r_g − r_gUB (mean per step)".into(),
+                lines: line.into_iter().collect(),
+                references: vec![zero.clone()],
+                y_range,
+            });
+        }
+    }
+    panels
+}
+
 const BAND: &str = "mean over seeds, band = min-max over seeds";
 
 /// Draws every figure into `out` and says what each shows.
@@ -404,40 +437,21 @@ pub fn write_all(results: &Results, out: &Path) -> Result<Vec<Figure>, ReportErr
         });
     }
 
-    // Figure 2: r_g - r_gUB of cemd1, one panel per task.
-    let panels: Vec<Panel> = tasks
-        .iter()
-        .filter_map(|task| {
-            Some(Panel {
-                title: task.clone(),
-                y_desc: "r_g − r_gUB (mean per step)".into(),
-                lines: vec![line(results, &methods, task, "cemd1", "eval_rg_minus_rub")?],
-                references: vec![Reference {
-                    label: "0 (bound is tight)".into(),
-                    level: 0.0,
-                    dotted: false,
-                    color: REFERENCE_GREY,
-                }],
-                y_range: None,
-            })
-        })
-        .collect();
+    // Figure 2: r_g - r_gUB, a row per task and a panel per CEMD variant, one y range per row.
+    let panels = bound_panels(results, &methods, &tasks);
     if !panels.is_empty() {
         let stem = "fig2_rg_minus_rub".to_string();
-        write_figure(
-            out,
-            &stem,
-            &format!("Figure 2: r_g − r_gUB during training, cemd1; {BAND}"),
-            &panels,
-            2,
-        )?;
+        let cols = bound_columns(&methods).len();
+        write_figure(out, &stem, &format!("Figure 2: r_g − r_gUB during training; {BAND}"), &panels, cols)?;
         figures.push(Figure {
             stem,
-            title: "Figure 2: greedy EMD reward minus its upper bound (cemd1)".into(),
+            title: "Figure 2: greedy EMD reward minus its upper bound".into(),
             caption: format!(
                 "`eval_rg_minus_rub`: the mean per-step difference between the greedy EMD reward r_g and \
-                 its upper-bound reward r_gUB over the evaluation episodes of cemd1, against env steps, \
-                 one panel per task; {BAND}. Negative: r_gUB is an upper bound."
+                 its upper-bound reward r_gUB over the evaluation episodes, against env steps: a row per \
+                 task, a panel per CEMD variant, the panels of a row on one y range; {BAND}. Negative: \
+                 r_gUB is an upper bound. Every variant's reward server computes both; CEMD-2 and CEMD-4 \
+                 train on the bound (`L_gUB`), CEMD-1 and CEMD-3 only log it."
             ),
         });
     }
@@ -596,6 +610,30 @@ mod tests {
         assert_eq!(panels.len(), 1);
         assert_eq!(names(&panels[0]), ["cemd1", "cemd4"]);
         assert!(curve_panels(&results, &results.methods(), "walker2d").is_empty());
+    }
+
+    #[test]
+    fn figure_2_has_a_panel_per_variant_and_one_y_range_per_task() {
+        let bound = |method: &str, points: &[(f64, f64)]| {
+            let mut r = run(method, &[(5000.0, 0.0), (10000.0, 1.0)]);
+            r.metrics.insert("eval_rg_minus_rub".into(), points.to_vec());
+            r
+        };
+        let results = results_of(vec![
+            bound("cemd1", &[(5000.0, -0.01), (10000.0, -0.02)]),
+            bound("cemd4", &[(5000.0, -0.5), (10000.0, -0.3)]),
+            run("dac", &[(5000.0, 0.0), (10000.0, 1.0)]),
+        ]);
+        let methods = results.methods();
+        let panels = bound_panels(&results, &methods, &["hopper".into(), "ant".into()]);
+        let titles: Vec<&str> = panels.iter().map(|p| p.title.as_str()).collect();
+        assert_eq!(titles, ["hopper: cemd1", "hopper: cemd4"], "no panel for ant, none for dac");
+        for p in &panels {
+            assert_eq!(p.lines.len(), 1);
+            // -0.5 to 0 (the reference), padded by 6% of 0.5.
+            let (lo, hi) = p.y_range.unwrap();
+            assert!((lo - -0.53).abs() < 1e-12 && (hi - 0.03).abs() < 1e-12, "{lo} {hi}");
+        }
     }
 
     #[test]

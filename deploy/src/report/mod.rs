@@ -9,17 +9,19 @@
 //!
 //! and writes `OUT/REPORT.md` (Table 1: final return, raw and normalised by the expert's return;
 //! Table 2: true EMD; Welch's t-test of every method against cemd1; runs per cell; unfinished
-//! runs) with PNG and SVG figures beside it (learning curves per task, Figure 2: `r_g - r_gUB` of
-//! cemd1, Figure 3: return and BC error of cemd1 against cemd4) and the course of each run
+//! runs) with PNG and SVG figures beside it (learning curves per task, Figure 2: `r_g - r_gUB` per
+//! CEMD variant, Figure 3: return and BC error of cemd1 against cemd4) and the course of each run
 //! (best evaluation, when the EMD reward began to carry signal, the largest `r_g - r_gUB`).
 //! Tables and figures use finished runs only. With `--controls CDIR` (repeatable), a section
 //! "Against controls" sets each run beside the run of the same task, method and seed in CDIR
-//! (`controls`): how an experiment that changes one setting is read.
+//! (`controls`): how an experiment that changes one setting is read. With `--summary-into FILE`
+//! it also rewrites FILE's summary block ([`summary`]: RESULTS.md's first table).
 
 pub mod controls;
 pub mod figures;
 pub mod runs;
 pub mod stats;
+pub mod summary;
 pub mod tables;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -46,6 +48,10 @@ pub struct ReportArgs {
     /// first directory that has one wins): adds the section "Against controls".
     #[arg(long)]
     pub controls: Vec<PathBuf>,
+    /// A markdown file (RESULTS.md) whose block between `<!-- cemd report summary: begin -->` and
+    /// `<!-- cemd report summary: end -->` is replaced by the summary table of DIR's runs.
+    #[arg(long)]
+    pub summary_into: Option<PathBuf>,
 }
 
 /// What `report` refuses.
@@ -69,6 +75,10 @@ pub enum ReportError {
         path: PathBuf,
         reason: String,
     },
+    /// A `--summary-into` file without exactly one pair of summary markers, in order.
+    Markers {
+        path: PathBuf,
+    },
 }
 
 impl fmt::Display for ReportError {
@@ -82,6 +92,13 @@ impl fmt::Display for ReportError {
             ReportError::Summary { path, reason } => write!(f, "{}: {reason}", path.display()),
             ReportError::Io { path, source } => write!(f, "{}: {source}", path.display()),
             ReportError::Figure { path, reason } => write!(f, "{}: drawing failed: {reason}", path.display()),
+            ReportError::Markers { path } => write!(
+                f,
+                "{}: needs one line `{}` and, after it, one line `{}` around the summary block",
+                path.display(),
+                summary::BEGIN,
+                summary::END
+            ),
         }
     }
 }
@@ -360,6 +377,7 @@ pub fn cells_json(tables: &[Table]) -> Value {
 /// `cemd report`: writes OUT/REPORT.md and its figures; with `--json` prints every table cell.
 pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let results = collect(&args.dir)?;
+    let summary_text = args.summary_into.as_deref().map(summary::read_checked).transpose()?;
     let out = args.out.clone().unwrap_or_else(|| args.dir.clone());
     std::fs::create_dir_all(&out).map_err(io_err(&out))?;
     let tables = build_tables(&results);
@@ -382,6 +400,10 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     md.push_str(&runs::markdown(&runs::courses(&results)));
     let report_path = out.join("REPORT.md");
     std::fs::write(&report_path, md).map_err(io_err(&report_path))?;
+    if let (Some(path), Some(text)) = (&args.summary_into, &summary_text) {
+        summary::write_into(path, text, &results)?;
+        eprintln!("report: summary block of {} rewritten", path.display());
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&cells_json(&tables))?);
     }

@@ -669,13 +669,35 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         synthetic(dir.path());
         let out = dir.path().join("out");
+        let results_md = dir.path().join("RESULTS.md");
+        let markers =
+            format!("# R\n{}\nstale\n{}\ntail\n", super::super::summary::BEGIN, super::super::summary::END);
+        std::fs::write(&results_md, &markers).unwrap();
         run(&ReportArgs {
             dir: dir.path().to_path_buf(),
             out: Some(out.clone()),
             json: false,
             controls: Vec::new(),
+            summary_into: Some(results_md.clone()),
         })
         .unwrap();
+        let summary = std::fs::read_to_string(&results_md).unwrap();
+        assert!(summary.starts_with("# R\n") && summary.ends_with("\ntail\n"), "{summary}");
+        assert!(!summary.contains("stale") && summary.contains("| hopper | "), "{summary}");
+        // A file without the markers is refused before any work, and left as it was.
+        std::fs::write(&results_md, "no markers\n").unwrap();
+        let elsewhere = dir.path().join("elsewhere");
+        let args = ReportArgs {
+            dir: dir.path().to_path_buf(),
+            out: Some(elsewhere.clone()),
+            json: false,
+            controls: Vec::new(),
+            summary_into: Some(results_md.clone()),
+        };
+        let e = format!("{:#}", run(&args).unwrap_err());
+        assert!(e.contains("summary: begin"), "{e}");
+        assert_eq!(std::fs::read_to_string(&results_md).unwrap(), "no markers\n");
+        assert!(!elsewhere.exists(), "no report was written");
         let md = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
         assert!(
             md.contains("| hopper | 110.0 ± 10.0 (3) | — | **<u>210.0 ± 10.0 (3)</u>** | 50.0 ± - (1) |"),

@@ -47,9 +47,9 @@ pub struct EvaluateArgs {
     /// Expert and agent atoms are observations only.
     #[arg(long)]
     pub state_only: bool,
-    /// Dimensions whose expert std is at most this are not standardised (`expert.min_std`; the
-    /// paper-lite grid uses 1e-3 from walker2d on).
-    #[arg(long, default_value_t = 0.0)]
+    /// Dimensions whose expert std is at most this are not standardised (`expert.min_std`; 0 is
+    /// PWIL's guard only, what paper-lite's hopper and halfcheetah rows ran with).
+    #[arg(long, default_value_t = ExpertConfig::default().min_std)]
     pub min_std: f64,
     /// Print one JSON object instead of a table.
     #[arg(long)]

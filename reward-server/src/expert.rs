@@ -33,14 +33,17 @@ pub struct ExpertConfig {
     /// Standardise atoms with the expert atoms' per-dimension mean and std (PWIL does).
     pub standardize: bool,
     /// A dimension whose expert std is at most this is constant (scale 1, not its std). 0: only
-    /// scikit-learn's ulp guard (PWIL's). The shipped planar robots' structurally-zero dimensions
-    /// have std 3e-6 to 1.4e-5 and every other dimension at least 9e-3, so 1e-3 parts them.
+    /// scikit-learn's ulp guard (PWIL's, what the paper-lite rows of hopper and halfcheetah ran
+    /// with). The shipped planar robots' structurally-zero dimensions have std 3e-6 to 1.4e-5 and
+    /// every other dimension at least 9e-3, so the default 1e-3 parts them: standardised, those
+    /// rounding-noise dimensions made about 80% of an expert step's distance to its nearest atom,
+    /// and 1e-3 lifted CEMD-1 by 0.19 of the expert on both robots (RESULTS.md, experiment 1).
     pub min_std: f64,
 }
 
 impl Default for ExpertConfig {
     fn default() -> Self {
-        Self { demos_count: None, subsample: 20, state_only: false, standardize: true, min_std: 0.0 }
+        Self { demos_count: None, subsample: 20, state_only: false, standardize: true, min_std: 1e-3 }
     }
 }
 

@@ -68,7 +68,7 @@ struct ScoreArgs {
     #[arg(long)]
     no_standardize: bool,
     /// Dimensions whose expert std is at most this are not standardised (0: PWIL's guard only).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = ExpertConfig::default().min_std)]
     min_std: f64,
     /// Reward scale alpha.
     #[arg(long, default_value_t = RewardConfig::default().alpha)]

@@ -7,7 +7,7 @@
 //! 3. an atom is `[observation, action]`, or the observation alone in state-only mode;
 //! 4. standardise every dimension with the expert atoms' mean and standard deviation (ddof 0); a
 //!    dimension that is constant over the expert atoms keeps scale 1 (scikit-learn's guard, which PWIL
-//!    inherits); so does one whose std is at most `min_std` (off by default, as in PWIL), for the
+//!    inherits); so does one whose std is at most `min_std` (1e-3 by default; PWIL: 0), for the
 //!    dimensions a planar robot holds at zero up to the simulator's rounding (std about 1e-7 to
 //!    1e-5), which standardising would blow up into the largest of all distances.
 
@@ -473,17 +473,19 @@ mod tests {
     }
 
     /// A dimension held at zero up to rounding (values ±1e-6: std 1e-6) is standardised by its std
-    /// unless `min_std` says it is constant; then an agent at pi there (a flipped planar robot's
-    /// roll) sits pi from the expert in that dimension, not pi/1e-6.
+    /// with PWIL's `min_std = 0`, and constant under the default 1e-3; then an agent at pi there (a
+    /// flipped planar robot's roll) sits pi from the expert in that dimension, not pi/1e-6.
     #[test]
     fn a_dimension_whose_std_is_below_min_std_is_constant() {
         let obs: Vec<f32> = (0..6).map(|t| if t % 2 == 0 { 1e-6 } else { -1e-6 }).collect();
         let act: Vec<f32> = (0..6).map(|t| t as f32).collect();
         let d = Demonstrations::new(1, 1, obs, act, vec![6], None).unwrap();
-        let plain = ExpertSet::build(&d, &ExpertConfig { subsample: 1, ..Default::default() }, 0).unwrap();
+        let pwil = ExpertConfig { subsample: 1, min_std: 0.0, ..Default::default() };
+        let plain = ExpertSet::build(&d, &pwil, 0).unwrap();
         let std = plain.transform().1[0];
         assert!((std - 1e-6).abs() < 1e-12, "{std}");
-        let config = ExpertConfig { subsample: 1, min_std: 1e-3, ..Default::default() };
+        let config = ExpertConfig { subsample: 1, ..Default::default() };
+        assert_eq!(config.min_std, 1e-3);
         let guarded = ExpertSet::build(&d, &config, 0).unwrap();
         assert_eq!(guarded.transform().1[0], 1.0);
         // The action's std (1.7078, from 0..6) is above the bound: still standardised.

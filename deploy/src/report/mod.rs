@@ -401,7 +401,7 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
     let report_path = out.join("REPORT.md");
     std::fs::write(&report_path, md).map_err(io_err(&report_path))?;
     if let (Some(path), Some(text)) = (&args.summary_into, &summary_text) {
-        summary::write_into(path, text, &results)?;
+        summary::write_into(path, text, &tables)?;
         eprintln!("report: summary block of {} rewritten", path.display());
     }
     if args.json {

@@ -15,7 +15,7 @@ use std::fmt::Write;
 use std::path::Path;
 
 use super::tables::{Metric, Table};
-use super::{io_err, ReportError, Results};
+use super::{io_err, ReportError};
 
 pub const BEGIN: &str = "<!-- cemd report summary: begin -->";
 pub const END: &str = "<!-- cemd report summary: end -->";
@@ -32,11 +32,12 @@ fn emd_text(x: Option<f64>) -> String {
     }
 }
 
-/// The summary table of `results` (markdown, ending in a newline).
-pub fn table(results: &Results) -> String {
-    let floored = Table::build(Metric::FlooredReturn, results);
-    let ratio = Table::build(Metric::NormalizedReturn, results);
-    let emd = Table::build(Metric::Emd, results);
+/// The summary table of the report's tables (markdown, ending in a newline): the floored, ratio
+/// and EMD tables of [`super::build_tables`], none of them rebuilt.
+pub fn table(tables: &[Table]) -> String {
+    let of =
+        |metric| tables.iter().find(|t| t.metric == metric).expect("build_tables makes every metric's table");
+    let (floored, ratio, emd) = (of(Metric::FlooredReturn), of(Metric::NormalizedReturn), of(Metric::Emd));
     let mut s = format!("| robot | {} |\n", floored.methods.join(" | "));
     let _ = writeln!(s, "|---|{}", "---|".repeat(floored.methods.len()));
     for task in &floored.tasks {
@@ -79,17 +80,17 @@ pub fn read_checked(path: &Path) -> Result<String, ReportError> {
     Ok(text)
 }
 
-/// Rewrites the summary block of `path` (its checked `text`) from `results`.
-pub fn write_into(path: &Path, text: &str, results: &Results) -> Result<(), ReportError> {
+/// Rewrites the summary block of `path` (its checked `text`) from the report's `tables`.
+pub fn write_into(path: &Path, text: &str, tables: &[Table]) -> Result<(), ReportError> {
     let new =
-        splice(text, &table(results)).ok_or_else(|| ReportError::Markers { path: path.to_path_buf() })?;
+        splice(text, &table(tables)).ok_or_else(|| ReportError::Markers { path: path.to_path_buf() })?;
     std::fs::write(path, new).map_err(io_err(path))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::{Run, Summary};
+    use crate::report::{Results, Run, Summary};
     use std::path::PathBuf;
 
     /// A finished run whose first evaluation (env step 1000, no update yet) is the untrained floor.
@@ -132,7 +133,7 @@ mod tests {
                 run("hopper", "dac", 0, 100.0, 280.0, 2936.84),
             ],
         };
-        let md = table(&results);
+        let md = table(&crate::report::build_tables(&results));
         // Floor 100 (every run's evaluation before its first update), expert 1000:
         // cemd1 (550 - 100) / 900 = 0.5 and (730 - 100) / 900 = 0.7: mean 0.60, std 0.141;
         // dac (280 - 100) / 900 = 0.20; ratios 0.64 and 0.28; EMD means 4.00 and 2937 (no decimals).
